@@ -773,3 +773,19 @@ def save_fit_scene(path, report, capture_dir="", out_dir="") -> str:
     path.parent.mkdir(parents=True, exist_ok=True)
     bpy.ops.wm.save_as_mainfile(filepath=str(path), check_existing=False)
     return str(path)
+
+
+def save_rig_scene(path, rig, transform: np.ndarray, source: str = "") -> str:
+    """Write ``path`` (.blend): a new empty file with the rig (armature and weight-painted
+    body) placed by ``transform`` (4, 4), e.g. ``core.world.rig_to_world``. Replaces the
+    open file's data (headless use). Returns the path written."""
+    from pathlib import Path
+
+    path = Path(path)
+    bpy.ops.wm.read_homefile(use_empty=True)
+    objects = build_rig(bpy.context, rig, transform)
+    if source:
+        objects.armature[SOURCE] = str(source)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    bpy.ops.wm.save_as_mainfile(filepath=str(path), check_existing=False)
+    return str(path)

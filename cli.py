@@ -31,6 +31,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_synth_parser(sub)
     _add_fit_parser(sub)
     _add_reconstruct_parser(sub)
+    _add_rig_parser(sub)
     return parser
 
 
@@ -40,6 +41,10 @@ def add_fit_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", type=Path, required=True, help="results folder to write")
     parser.add_argument("--overwrite", action="store_true",
                         help="replace the results of an earlier run in --out")
+    parser.add_argument("--rig", type=Path, default=None, metavar="DIR",
+                        help="fit with this rig (a folder from 'rig MESH --out DIR' or an "
+                             "earlier fit's results folder) instead of reconstructing one from "
+                             "turntable/, which the capture may then lack")
     parser.add_argument("--solver", choices=("articulated", "paper"), default="articulated",
                         help="articulated: joint rotations, fixed bone lengths (default); "
                              "paper: free per-joint Procrustes, as the paper")
@@ -96,7 +101,8 @@ def _cmd_fit(args) -> int:
     from .core.pipeline import run_pipeline
 
     report = run_pipeline(args.capture, args.out, pipeline_settings(args),
-                          overwrite=args.overwrite, progress=_progress_printer(args.quiet))
+                          overwrite=args.overwrite, progress=_progress_printer(args.quiet),
+                          rig_dir=args.rig)
     for message in report.messages:
         print(f"{PROG}: note: {message}")
     print(f"{PROG}: fitted {report.fitted} of {report.frames} frames, mean RMSE "
@@ -195,6 +201,64 @@ def _cmd_reconstruct(args) -> int:
     return 0
 
 
+def _add_rig_parser(sub) -> None:
+    """The ``rig`` sub-command: a personal rig from any body mesh (CAPTURE_FORMAT.md)."""
+    rig = sub.add_parser("rig", help="build a personal rig from a body mesh",
+                         description="Embed the 18-joint skeleton in a body mesh in a standing "
+                                     "A- or T-pose (a PLY or OBJ from this project, "
+                                     "photogrammetry or a body scanner), weight it, and write "
+                                     "the rig folder OUT (rig.json, model.ply, weights.npz, "
+                                     "scene.blend where bpy imports) that 'fit CAPTURE --rig "
+                                     "OUT' reuses.")
+    rig.add_argument("mesh", type=Path, help="body mesh: PLY, OBJ, STL, OFF or glTF")
+    rig.add_argument("--out", type=Path, required=True, help="rig folder to write")
+    rig.add_argument("--up", default="-y", metavar="AXIS",
+                     help="the subject's head direction in the mesh's frame: +x, -x, +y, -y, "
+                          "+z or -z (default -y: camera space, as this project writes)")
+    rig.add_argument("--front", default="-z", metavar="AXIS",
+                     help="the direction the subject faces (default -z: toward the camera)")
+    rig.add_argument("--weights", choices=("bone_heat", "joint_contour"), default="bone_heat",
+                     help="skinning weights (default bone_heat)")
+    rig.add_argument("--max-influences", type=int, default=4, metavar="K",
+                     help="bones per vertex at most (default 4)")
+    rig.add_argument("--overwrite", action="store_true", help="replace a rig already in OUT")
+    rig.add_argument("--no-scene", action="store_true",
+                     help="do not write OUT/scene.blend (written where bpy is importable)")
+    rig.set_defaults(run=_cmd_rig)
+
+
+def _cmd_rig(args) -> int:
+    from .core import rigfolder, world
+    from .core.results import SCENE_BLEND
+
+    if args.max_influences < 1:
+        raise SystemExit(f"{PROG} rig: --max-influences must be at least 1")
+    t0 = time.perf_counter()
+    up, front = rigfolder.parse_axis(args.up), rigfolder.parse_axis(args.front)
+    body = rigfolder.load_body_mesh(args.mesh, up)
+    rig = rigfolder.rig_from_mesh(body, up, front, args.weights, args.max_influences)
+    path = rigfolder.write_rig_folder(args.out, rig, rig.up, rig.front, source=args.mesh.resolve(),
+                                      overwrite=args.overwrite,
+                                      extra={"scale_to_m": body.scale, "weights_kind": args.weights})
+    for message in rig.notes:
+        print(f"{PROG}: note: {message}")
+    print(f"{PROG}: rig of {len(rig.rest_vertices)} vertices, 18 joints, {args.weights} weights "
+          f"({time.perf_counter() - t0:.1f} s); wrote {path}")
+    if not args.no_scene:
+        try:
+            import bpy  # noqa: F401
+        except ImportError:
+            print(f"{PROG}: {SCENE_BLEND} skipped: bpy is not importable in this Python", flush=True)
+            return 0
+        from . import bpy_glue
+
+        scene = bpy_glue.save_rig_scene(args.out / SCENE_BLEND, rig,
+                                        world.rig_to_world(rig.up, rig.front, rig.rest_vertices),
+                                        source=str(args.mesh.resolve()))
+        print(f"{PROG}: wrote {scene} (armature and weight-painted body)", flush=True)
+    return 0
+
+
 def _add_synth_parser(sub) -> None:
     """The ``synth`` sub-command (synthetic captures with ground truth)."""
     synth = sub.add_parser("synth", help="write a synthetic capture with ground truth",
@@ -273,11 +337,31 @@ def _cmd_check(args) -> int:
     return 1 if errors else 0
 
 
+_AXIS_OPTIONS = ("--up", "--front")
+
+
+def _join_axis_values(argv: list[str]) -> list[str]:
+    """'--front -y' -> '--front=-y': argparse would take '-y' for an option."""
+    out = []
+    skip = False
+    for k, arg in enumerate(argv):
+        if skip:
+            skip = False
+            continue
+        nxt = argv[k + 1] if k + 1 < len(argv) else ""
+        if arg in _AXIS_OPTIONS and nxt[:1] == "-" and nxt.lstrip("+-").lower() in ("x", "y", "z"):
+            out.append(f"{arg}={nxt}")
+            skip = True
+        else:
+            out.append(arg)
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
     """Run one command; returns the process exit code."""
     from .core.errors import DepthPoseError
 
-    args = build_parser().parse_args(argv)
+    args = build_parser().parse_args(_join_axis_values(sys.argv[1:] if argv is None else argv))
     try:
         return args.run(args)
     except DepthPoseError as exc:

@@ -67,35 +67,75 @@ def _stage(progress: Progress | None, start: float, end: float):
 
 
 def run_pipeline(capture_dir: Path, out_dir: Path, settings: PipelineSettings = PipelineSettings(),
-                 overwrite: bool = False, progress: Progress | None = None) -> PipelineReport:
-    """Reconstruct, rig and fit every pose frame of a capture; write OUT (CAPTURE_FORMAT.md)."""
-    from .reconstruct import reconstruct_body
-    from .rig import build_rig
+                 overwrite: bool = False, progress: Progress | None = None,
+                 rig_dir: Path | None = None) -> PipelineReport:
+    """Reconstruct, rig and fit every pose frame of a capture; write OUT (CAPTURE_FORMAT.md).
 
+    rig_dir: a rig folder (``rig MESH --out DIR``) or an earlier fit's results folder to
+    fit with, instead of reconstructing and rigging the turntable (then not needed).
+    """
     t0 = time.perf_counter()
-    capture = open_capture(capture_dir)
-    results = ResultsFolder(out_dir, overwrite=overwrite)
+    capture = open_capture(capture_dir, require_turntable=rig_dir is None)
     messages: list[str] = []
+    if rig_dir is not None:
+        if Path(rig_dir).resolve() == Path(out_dir).resolve():
+            raise DepthPoseError(f"{out_dir}: is the rig folder itself; choose another --out "
+                                 "so the rig is kept as it is")
+        rig = load_rig(rig_dir, settings, messages)
+        results = ResultsFolder(out_dir, overwrite=overwrite)
+        fit_start = 0.05
+    else:
+        from .reconstruct import reconstruct_body
+        from .rig import build_rig
 
-    body = reconstruct_body(capture, progress=_stage(progress, 0.0, 0.4))
-    messages += list(getattr(body, "messages", ()))
-    tracker = _standard_pose_skeleton(capture, messages)
-    if _stage(progress, 0.4, 0.5)(0.0, "building the rig"):
-        raise Cancelled("cancelled before the rig was built")
-    rig = build_rig(body.vertices, body.faces, tracker, weights=settings.weights,
-                    max_influences=settings.max_influences)
-    messages += list(getattr(rig, "notes", ()))
-    results.set_model(rig.rest_vertices, rig.faces, rig.rest_joints)
+        results = ResultsFolder(out_dir, overwrite=overwrite)
+        body = reconstruct_body(capture, progress=_stage(progress, 0.0, 0.4))
+        messages += list(getattr(body, "messages", ()))
+        tracker = _standard_pose_skeleton(capture, messages)
+        if _stage(progress, 0.4, 0.5)(0.0, "building the rig"):
+            raise Cancelled("cancelled before the rig was built")
+        rig = build_rig(body.vertices, body.faces, tracker, weights=settings.weights,
+                        max_influences=settings.max_influences)
+        messages += list(getattr(rig, "notes", ()))
+        fit_start = 0.5
+    write_model(results, rig, source=str(Path(rig_dir).resolve()) if rig_dir is not None
+                else str(Path(capture_dir).resolve()))
 
     background = pose_background(capture, messages)
     fits = fit_sequence(capture, rig, background, settings, results,
-                        progress=_stage(progress, 0.5, 1.0))
+                        progress=_stage(progress, fit_start, 1.0))
     fitted = [f for f in fits if f is not None]
     rmse = float(np.mean([f.rmse for f in fitted])) if fitted else float("nan")
     return PipelineReport(frames=len(capture.poses), fitted=len(fitted),
                           failed=len(capture.poses) - len(fitted), mean_rmse=rmse,
                           seconds=time.perf_counter() - t0, messages=tuple(messages),
                           rig=rig, fits=tuple(fits), floor_plane=background.floor_plane)
+
+
+def load_rig(rig_dir: Path, settings: PipelineSettings = PipelineSettings(),
+             messages: list[str] | None = None):
+    """A saved rig (rig folder or results folder), turned to face the camera as the
+    fit's starts expect (core.rigfolder.canonical_rig). Returns the Rig."""
+    from .rigfolder import canonical_rig, read_rig_folder
+
+    folder = read_rig_folder(rig_dir, weights=settings.weights)
+    rig, _ = canonical_rig(folder.rig, folder.up, folder.front)
+    if messages is not None:
+        messages += list(folder.notes)
+        messages.append(f"fitted with the rig in {folder.root} ({len(rig.rest_vertices)} "
+                        "vertices); model.ply and rest_joints are written facing the camera")
+    return rig
+
+
+def write_model(results: ResultsFolder, rig, source: str = "") -> None:
+    """The results folder's model: model.ply, results.json's model entry, and rig.json
+    with weights.npz beside them, so the results folder can be reused as a rig."""
+    from .rigfolder import CAMERA_FRONT, CAMERA_UP, write_rig_files
+
+    results.set_model(rig.rest_vertices, rig.faces, rig.rest_joints)
+    up = rig.up if rig.up is not None else CAMERA_UP
+    front = rig.front if rig.front is not None else CAMERA_FRONT
+    write_rig_files(results.root, rig, up, front, source=source)
 
 
 def pose_background(capture: Capture, messages: list[str] | None = None, count: int = 3):

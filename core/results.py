@@ -25,7 +25,9 @@ RESULTS_JSON = "results.json"
 MODEL_PLY = "model.ply"
 COMPLETED_DIR = "completed"
 SCENE_BLEND = "scene.blend"
-_OUTPUTS = (RESULTS_JSON, MODEL_PLY, COMPLETED_DIR, SCENE_BLEND)
+RIG_JSON = "rig.json"              # the rig folder's files (core/rigfolder.py): a results
+WEIGHTS_NPZ = "weights.npz"        # folder is a rig folder too
+_OUTPUTS = (RESULTS_JSON, MODEL_PLY, COMPLETED_DIR, SCENE_BLEND, RIG_JSON, WEIGHTS_NPZ)
 
 
 @dataclass(frozen=True)

@@ -133,7 +133,7 @@ def fit_poses(capture_dir: Path, rig, settings=None, frames: list[int] | None = 
     completed/. Fitting all frames starts it afresh (``overwrite`` as ResultsFolder);
     fitting some frames keeps the other frames' entries of an existing results.json.
     """
-    from .pipeline import PipelineSettings, fit_sequence, pose_background
+    from .pipeline import PipelineSettings, fit_sequence, pose_background, write_model
     from .results import ResultsFolder
 
     t0 = time.perf_counter()
@@ -152,7 +152,7 @@ def fit_poses(capture_dir: Path, rig, settings=None, frames: list[int] | None = 
     if out_dir is not None:
         results = (ResultsFolder(out_dir, overwrite=overwrite) if frames is None
                    else ResultsFolder.reopen(out_dir))
-        results.set_model(rig.rest_vertices, rig.faces, rig.rest_joints)
+        write_model(results, rig, source=str(Path(capture_dir).resolve()))
     background = pose_background(capture)
     fits = fit_sequence(replace(capture, poses=chosen), rig, background, settings, results,
                         progress=progress)

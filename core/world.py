@@ -42,3 +42,22 @@ def camera_to_world(floor: tuple[np.ndarray, float] | None = None) -> np.ndarray
 def apply(transform: np.ndarray, points: np.ndarray) -> np.ndarray:
     """Apply a (4, 4) rigid transform to points (..., 3)."""
     return np.asarray(points) @ transform[:3, :3].T + transform[:3, 3]
+
+
+def rig_to_world(up: np.ndarray, front: np.ndarray, vertices: np.ndarray) -> np.ndarray:
+    """(4, 4) rigid transform placing a rig in the Blender world: the subject's ``up``
+    (3,) becomes +Z, ``front`` (3,) (the way the subject faces) -Y, as a character in
+    Blender's front view; the body's lowest point on z = 0, its centre over the origin.
+    vertices (V, 3) m: the rig's body in its own frame."""
+    up = np.asarray(up, dtype=np.float64) / np.linalg.norm(up)
+    front = np.asarray(front, dtype=np.float64)
+    front = front - up * (front @ up)
+    front /= np.linalg.norm(front)
+    left = np.cross(up, front)             # the subject's left: +X seen from the front
+    rot = np.stack((left, -front, up))     # rows: world X, Y, Z in the rig's frame
+    p = np.asarray(vertices, dtype=np.float64) @ rot.T
+    m = np.eye(4)
+    m[:3, :3] = rot
+    m[:3, 3] = [-0.5 * (p[:, 0].min() + p[:, 0].max()), -0.5 * (p[:, 1].min() + p[:, 1].max()),
+                -p[:, 2].min()]
+    return m

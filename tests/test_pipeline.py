@@ -211,3 +211,54 @@ def test_cancel_stops_between_frames_and_keeps_what_was_done(fitted, synth_captu
         pipeline.fit_sequence(capture, report.rig, pipeline.pose_background(capture),
                               pipeline.PipelineSettings(), results, progress)
     assert [f.frame for f in read_results(tmp_path / "out").frames] == [0, 1]
+
+
+@pytest.fixture(scope="session")
+def refit_with_rig(fitted, synth_capture, tmp_path_factory):
+    """``fit CAPTURE --rig OUT`` on a copy of the capture without turntable/, reusing the
+    first run's results folder as the rig."""
+    root = tmp_path_factory.mktemp("rig_reuse")
+    capture = root / "poses_only"
+    capture.mkdir()
+    shutil.copytree(synth_capture[0] / "poses", capture / "poses")
+    shutil.copy(synth_capture[0] / "intrinsics.json", capture)
+    out = root / "out"
+    code, report = _fit([capture, "--out", out, "--rig", fitted[0]])
+    assert code == 0
+    return out, report
+
+
+def test_results_folder_is_a_rig_folder(fitted):
+    from depth_pose.core import rigfolder
+
+    out, report = fitted
+    folder = rigfolder.read_rig_folder(out)
+    assert np.abs(folder.rig.rest_joints - report.rig.rest_joints).max() < 1e-6
+    assert abs(folder.rig.weights - report.rig.weights).max() < 1e-6      # float32 on disk
+    assert folder.up @ np.array([0.0, -1.0, 0.0]) > 0.95                  # head up in camera
+
+
+def test_fit_with_a_saved_rig_needs_no_turntable(fitted, refit_with_rig, synth_truth):
+    """The reused rig fits as well as the rig built in the run itself: measured 10.2 mm
+    both ways on this capture (the rig is turned to face the camera, so the starts and
+    the prior see it slightly differently: per frame within a few mm)."""
+    first, again = fitted[1], refit_with_rig[1]
+    assert again.fitted == again.frames == SYNTH_POSES
+    assert len(again.rig.rest_vertices) == len(first.rig.rest_vertices)
+    assert any("fitted with the rig in" in m for m in again.messages)
+    np.testing.assert_allclose(sk.bone_lengths(again.rig.rest_joints),
+                               sk.bone_lengths(first.rig.rest_joints), atol=1e-6)
+    before = [_mpjpe_mm(f.joints, synth_truth.pose_joints[k]) for k, f in enumerate(first.fits)]
+    after = [_mpjpe_mm(f.joints, synth_truth.pose_joints[k]) for k, f in enumerate(again.fits)]
+    assert np.mean(after) <= np.mean(before) + 2.0, (np.round(before, 1), np.round(after, 1))
+    out = refit_with_rig[0]
+    assert (out / "rig.json").is_file() and (out / "weights.npz").is_file()
+
+
+def test_fit_refuses_to_write_into_its_own_rig(fitted, synth_capture, capsys):
+    before = _snapshot(fitted[0])
+    capsys.readouterr()
+    code, _ = _fit([synth_capture[0], "--out", fitted[0], "--rig", fitted[0], "--overwrite"])
+    assert code == 1
+    assert "is the rig folder itself" in capsys.readouterr().err
+    assert _snapshot(fitted[0]) == before
