@@ -738,6 +738,18 @@ def bake_completed(context, rig_objects: RigObjects, scene_frames, first_frame: 
     return made
 
 
+def mesh_world_arrays(obj, depsgraph) -> tuple[np.ndarray, np.ndarray]:
+    """World vertices (V, 3) m and triangles (F, 3) of a mesh object as evaluated
+    (modifiers applied), read in bulk."""
+    evaluated = obj.evaluated_get(depsgraph)
+    mesh = evaluated.to_mesh()
+    try:
+        m = np.array(evaluated.matrix_world, dtype=np.float64)
+        return _mesh_coords(mesh) @ m[:3, :3].T + m[:3, 3], _mesh_triangles(mesh).astype(np.int64)
+    finally:
+        evaluated.to_mesh_clear()
+
+
 def mesh_world_vertices(obj) -> np.ndarray:
     """(V, 3) world positions of a mesh object's own vertices (no modifiers)."""
     m = np.array(obj.matrix_world, dtype=np.float64)

@@ -95,6 +95,29 @@ def make_rig(vertices: np.ndarray, faces: np.ndarray, capture_dir: Path | None =
                     seconds=time.perf_counter() - t0)
 
 
+def make_rig_from_mesh(vertices: np.ndarray, faces: np.ndarray, up: np.ndarray,
+                       front: np.ndarray, weights: str = "bone_heat", max_influences: int = 4,
+                       progress: Progress | None = None) -> tuple[RigBuild, np.ndarray]:
+    """A rig from any body mesh (V, 3) m / faces (F, 3) in its own frame, where the
+    subject's head points along ``up`` and the subject faces ``front`` (3,): welded,
+    decimated and rigged as ``rig MESH`` does (core.rigfolder), then turned to face the
+    camera as the fit expects. Returns the build (its rig in that camera frame) and the
+    (4, 4) transform from the mesh's frame to the rig's."""
+    from .pipeline import Cancelled
+    from .rigfolder import BodyMesh, canonical_rig, rig_from_mesh
+
+    progress = progress or _no_progress
+    t0 = time.perf_counter()
+    if progress(0.05, "embedding the skeleton in the mesh and computing weights"):
+        raise Cancelled("cancelled before the rig was built")
+    body = BodyMesh(np.asarray(vertices, np.float64), np.asarray(faces, np.int64), 1.0)
+    rig = rig_from_mesh(body, up, front, weights, max_influences)
+    turned, to_rig = canonical_rig(rig, rig.up, rig.front)
+    progress(1.0, "rig built")
+    return RigBuild(rig=turned, tracker=False, messages=rig.notes,
+                    seconds=time.perf_counter() - t0), to_rig
+
+
 # ---- 3. the poses ----------------------------------------------------------------------
 
 @dataclass(frozen=True)

@@ -7,13 +7,30 @@ from . import _common, jobs
 from .jobs import Call, JobOperator
 
 
+def _selected_body(context):
+    """The active object if it is a mesh of the user's (not one of the add-on's), else None."""
+    from .. import bpy_glue
+
+    obj = context.active_object
+    if obj is None or obj.type != 'MESH' or obj.get(bpy_glue.ROLE):
+        return None
+    return obj
+
+
 class DEPTHPOSE_OT_build_rig(JobOperator, bpy.types.Operator):
-    """Embed the 18-joint skeleton in the scan and weight the body: an armature and a
-    skinned mesh (replaces the previous rig)"""
+    """Embed the 18-joint skeleton in the scan (or in the selected body mesh) and weight
+    the body: an armature and a skinned mesh (replaces the previous rig)"""
 
     bl_idname = "depth_pose.build_rig"
     bl_label = "Build Rig"
     bl_options = {'REGISTER', 'UNDO'}
+
+    selected_mesh: bpy.props.BoolProperty(
+        name="From Selected Mesh",
+        description="Rig the active mesh object (a body scan standing upright along +Z, "
+                    "facing -Y, as in Blender's front view) instead of the reconstructed "
+                    "body; the mesh itself is left as it is",
+        default=False)
 
     @classmethod
     def poll(cls, context):
@@ -21,19 +38,34 @@ class DEPTHPOSE_OT_build_rig(JobOperator, bpy.types.Operator):
 
         if not jobs.poll_idle(cls):
             return False
-        if bpy_glue.find_scan(context.scene) is None:
-            cls.poll_message_set("Reconstruct the body first (Body panel)")
+        if bpy_glue.find_scan(context.scene) is None and _selected_body(context) is None:
+            cls.poll_message_set("Reconstruct the body first (Body panel), or select a body "
+                                 "mesh")
             return False
         return True
 
     def start(self, context):
         from .. import bpy_glue, props
         from ..core import stages
+        from ..core.errors import DepthPoseError
         from . import session
 
         props.ensure_defaults(context)
         s = context.scene.depth_pose
         scan = bpy_glue.find_scan(context.scene)
+        self._from_mesh = None
+        if self.selected_mesh or scan is None:
+            obj = _selected_body(context)
+            if obj is None:
+                raise DepthPoseError("Build Rig from Selected Mesh: select a body mesh object "
+                                     "(not one the add-on made) first")
+            vertices, faces = bpy_glue.mesh_world_arrays(obj, context.evaluated_depsgraph_get())
+            self._from_mesh = obj.name
+            self._label = f"{obj.name}, {s.weights.replace('_', ' ')}, up to " \
+                          f"{s.max_influences} bones per vertex"
+            return Call(stages.make_rig_from_mesh, (vertices, faces, (0.0, 0.0, 1.0),
+                                                    (0.0, -1.0, 0.0)),
+                        dict(weights=s.weights, max_influences=s.max_influences))
         cache = session.get(context.scene)
         body = cache.body
         if body is not None and cache.body_token == scan.get(bpy_glue.TOKEN) \
@@ -51,9 +83,15 @@ class DEPTHPOSE_OT_build_rig(JobOperator, bpy.types.Operator):
                     dict(capture_dir=capture, weights=s.weights, max_influences=s.max_influences))
 
     def finish(self, context, built):
+        import numpy as np
+
         from .. import bpy_glue
         from . import session
 
+        if self._from_mesh is not None:               # (build, mesh frame -> rig frame)
+            built, to_rig = built
+            self._transform = np.linalg.inv(to_rig)   # the rig's frame -> the world
+            self._scan = self._from_mesh
         objects = bpy_glue.build_rig(context, built.rig, self._transform)
         token = session.new_token()
         objects.armature[bpy_glue.TOKEN] = token

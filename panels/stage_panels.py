@@ -52,6 +52,9 @@ class DEPTHPOSE_PT_rig(DepthPoseStagePanel, bpy.types.Panel):
         col.prop(s, "weights")
         col.prop(s, "max_influences")
         layout.operator("depth_pose.build_rig", icon='ARMATURE_DATA')
+        op = layout.operator("depth_pose.build_rig", text="Build Rig from Selected Mesh",
+                             icon='OUTLINER_OB_MESH')
+        op.selected_mesh = True
         rig = bpy_glue.find_rig(context.scene)
         if rig is None:
             layout.label(text="No rig built")

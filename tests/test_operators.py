@@ -560,3 +560,49 @@ def test_fit_without_bpy_says_scene_blend_was_skipped(addon, tmp_path, capsys, m
     lines = capsys.readouterr().out.strip().splitlines()
     assert len(lines) == 1 and "scene.blend skipped" in lines[0]
     assert not (tmp_path / "scene.blend").exists()
+
+
+def test_build_rig_from_a_selected_mesh_then_fit(bpy, scene, glue, capture):
+    """An artist's body mesh (here the capture's true body, standing on z = 0 and facing
+    -Y as in Blender's front view, with an object transform) is rigged by Build Rig
+    from Selected Mesh, left untouched, and the capture's poses are fitted with it."""
+    from depth_pose.core import synth
+
+    truth = synth.read_truth(capture.parent / (capture.name + ".truth"))
+    cam = truth.rest_vertices
+    zup = np.stack([cam[:, 0], cam[:, 2] - cam[:, 2].mean(), -cam[:, 1]], axis=1)
+    zup[:, 2] -= zup[:, 2].min()
+    mesh = bpy.data.meshes.new("artist_body")
+    mesh.from_pydata((zup * 0.5).astype(np.float32), [], truth.faces.astype(np.int32))
+    obj = bpy.data.objects.new("artist_body", mesh)
+    obj.scale = (2.0, 2.0, 2.0)                   # the object transform is part of the mesh
+    obj.location = (1.0, 0.5, 0.0)
+    scene.collection.objects.link(obj)
+    bpy.context.view_layer.objects.active = obj
+    obj.select_set(True)
+    before = np.array([v.co[:] for v in mesh.vertices])
+    assert bpy.ops.depth_pose.build_rig(selected_mesh=True) == {'FINISHED'}
+    assert np.array_equal(np.array([v.co[:] for v in mesh.vertices]), before)   # untouched
+    rig = glue.find_rig(scene)
+    bones = rig.armature.data.bones
+    assert len(bones) == sk.NUM_JOINTS
+    head, hip = bones["Head"].head_local, bones["HipCenter"].head_local
+    assert head.z > hip.z + 0.4                                   # upright in the world
+    assert bones["ShoulderLeft"].head_local.x > bones["ShoulderRight"].head_local.x + 0.2
+    # the rigged body lies where the artist's mesh is
+    body = glue.mesh_world_vertices(rig.body)
+    from scipy.spatial import cKDTree
+    d, _ = cKDTree(body).query(glue.mesh_world_vertices(obj))
+    assert d.max() < 0.01
+    # and the capture's poses fit with it
+    scene.depth_pose.capture_dir = str(capture)
+    assert bpy.ops.depth_pose.fit_poses() == {'FINISHED'}
+    state = glue.fit_state(rig.armature)
+    assert state.frames == tuple(range(POSE_FRAMES))
+    core_rig = _core_rig(glue, scene)
+    frames, poses = importlib.import_module(
+        glue.__name__.rsplit(".", 1)[0] + ".anim").read_pose_keys(rig.armature)
+    err = [1000 * np.linalg.norm(sk.forward_kinematics(core_rig.rest_joints, p)[0]
+                                 - truth.pose_joints[k], axis=1).mean()
+           for k, p in enumerate(poses)]
+    assert np.mean(err) < 25, np.round(err, 1)      # measured 19.4 (10, 7.6, 40.7)
