@@ -30,11 +30,6 @@ POINT_RADIUS = 0.004  # metres; display only
 
 # ---- arrays ---------------------------------------------------------------------------
 
-def camera_to_world(points: np.ndarray) -> np.ndarray:
-    """(N, 3) OpenCV camera-space metres -> (N, 3) Blender world metres (float64), no floor."""
-    return _world.apply(_world.camera_to_world(), np.asarray(points, dtype=np.float64))
-
-
 def subsample_depth(depth: np.ndarray, stride: int) -> np.ndarray:
     """Keep every ``stride``-th pixel in both directions (from pixel 0), zero the rest.
 
@@ -46,10 +41,10 @@ def subsample_depth(depth: np.ndarray, stride: int) -> np.ndarray:
     return out
 
 
-def frame_points_world(capture, frame, stride: int) -> np.ndarray:
-    """(N, 3) Blender-world points of one frame's valid pixels on the stride grid."""
+def frame_points_camera(capture, frame, stride: int) -> np.ndarray:
+    """(N, 3) camera-space points (m) of one frame's valid pixels on the stride grid."""
     depth = subsample_depth(capture.depth(frame), stride)
-    return camera_to_world(capture.intrinsics.back_project(depth))
+    return capture.intrinsics.back_project(depth)
 
 
 # ---- finding and removing our own data -------------------------------------------------
@@ -149,15 +144,19 @@ def points_node_group():
     return group
 
 
-def point_cloud_object(name: str, points_world: np.ndarray, collection, group=None):
-    """A vertex-only mesh object at the world origin holding ``points_world`` (N, 3) m."""
+def point_cloud_object(name: str, points: np.ndarray, collection, group=None,
+                       transform: np.ndarray | None = None):
+    """A vertex-only mesh object holding ``points`` (N, 3) m, placed by ``transform``
+    (4, 4; camera to world for a capture's clouds, identity by default)."""
     mesh = bpy.data.meshes.new(name)
-    points = np.ascontiguousarray(points_world, dtype=np.float32)
+    points = np.ascontiguousarray(points, dtype=np.float32)
     mesh.vertices.add(len(points))
     mesh.vertices.foreach_set("co", points.ravel())
     mesh.update()
     obj = bpy.data.objects.new(name, mesh)
     obj[ROLE] = "frame"
+    if transform is not None:
+        obj.matrix_world = _matrix(transform)
     if group is not None:
         obj.modifiers.new(POINTS_GROUP, 'NODES').node_group = group
     collection.objects.link(obj)
@@ -189,24 +188,35 @@ def _new_collection(name: str, role: str, parent):
     return coll
 
 
+def _matrix(transform: np.ndarray):
+    from mathutils import Matrix
+
+    return Matrix(np.asarray(transform, dtype=np.float64).reshape(4, 4).tolist())
+
+
 def build_capture_collection(scene, source: str, turntable: list, poses: list,
-                             first_frame: int):
+                             first_frame: int, camera_to_world: np.ndarray):
     """Replace the scene's previous import with one point-cloud object per frame.
 
-    turntable, poses: lists of (frame index, (N, 3) Blender-world points). Pose frame k
-    is shown only on scene frame ``first_frame + k``; turntable frames go to a
-    sub-collection that is hidden (eye off, render off). Returns the new collection.
+    turntable, poses: lists of (frame index, (N, 3) camera-space points, m), placed in
+    the world by ``camera_to_world`` (4, 4): the clouds keep camera coordinates and
+    their object transform is the scene's one camera-to-world transform (see
+    :func:`seat_capture_clouds`). Pose frame k is shown only on scene frame
+    ``first_frame + k``; turntable frames go to a sub-collection that is hidden (eye
+    off, render off). Returns the new collection.
     """
     remove_capture_collection(scene)
     root = _new_collection(CAPTURE_COLLECTION, "capture", scene.collection)
     root[SOURCE] = source
     root[FIRST_FRAME] = first_frame
+    root[CAMERA_TO_WORLD] = np.asarray(camera_to_world, np.float64).ravel().tolist()
     group = points_node_group()
     for sequence, frames, title, label in (("turntable", turntable, "Turntable", "Turntable"),
                                            ("poses", poses, "Poses", "Pose")):
         coll = _new_collection(f"Depth Pose {title}", sequence, root)
         for index, points in frames:
-            obj = point_cloud_object(f"{label} {index:04d}", points, coll, group)
+            obj = point_cloud_object(f"{label} {index:04d}", points, coll, group,
+                                     camera_to_world)
             obj[SEQUENCE] = sequence
             obj[INDEX] = index
             if sequence == "poses":
@@ -218,6 +228,34 @@ def build_capture_collection(scene, source: str, turntable: list, poses: list,
                 if layer_coll is not None:
                     layer_coll.hide_viewport = True
     return root
+
+
+def seat_capture_clouds(scene, camera_to_world: np.ndarray) -> None:
+    """Place the imported clouds with ``camera_to_world`` (4, 4), the transform the scan
+    and the rig are shown with, so a fitted body lies on its own depth points."""
+    root = find_capture_collection(scene)
+    if root is None:
+        return
+    root[CAMERA_TO_WORLD] = np.asarray(camera_to_world, np.float64).ravel().tolist()
+    matrix = _matrix(camera_to_world)
+    for obj in root.all_objects:
+        if obj.get(ROLE) == "frame":
+            obj.matrix_world = matrix
+
+
+def capture_transform(scene) -> np.ndarray | None:
+    """(4, 4) camera-to-world transform the scene shows its capture with: the rig's, else
+    the scan's, else the imported clouds' (None when the scene has none of them)."""
+    rig = find_rig(scene)
+    if rig is not None and CAMERA_TO_WORLD in rig.armature:
+        return rig_transform(rig.armature)
+    scan = find_scan(scene)
+    if scan is not None and CAMERA_TO_WORLD in scan:
+        return rig_transform(scan)
+    root = find_capture_collection(scene)
+    if root is not None and CAMERA_TO_WORLD in root:
+        return np.asarray(root[CAMERA_TO_WORLD], dtype=np.float64).reshape(4, 4)
+    return None
 
 
 # ---- the rig: armature, body mesh, vertex-group weights, poses -------------------------
@@ -350,6 +388,7 @@ def build_rig(context, rig, camera_to_world: np.ndarray) -> RigObjects:
     mod.use_vertex_groups = True
     mod.use_bone_envelopes = False
     mod.use_deform_preserve_volume = False  # plain LBS, as the fit uses
+    seat_capture_clouds(scene, transform)
     return RigObjects(arm, body)
 
 
@@ -581,6 +620,7 @@ def build_scan(context, vertices, faces, camera_to_world, floor=None, watertight
     obj[SOURCE] = str(source)
     obj[TOKEN] = str(token)
     coll.objects.link(obj)
+    seat_capture_clouds(scene, transform)
     return obj
 
 

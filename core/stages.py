@@ -47,6 +47,19 @@ def floor_transform(floor) -> np.ndarray:
     return world.camera_to_world((floor[:3], float(floor[3])))
 
 
+def capture_floor(capture) -> np.ndarray | None:
+    """The floor plane (4,) camera space of a capture's static camera, from its pose
+    frames (else its first turntable frames), or None when no floor is seen."""
+    from dataclasses import replace as dc_replace
+
+    from .pipeline import pose_background
+
+    floor = pose_background(capture).floor_plane if capture.poses else None
+    if floor is None and capture.turntable:
+        floor = pose_background(dc_replace(capture, poses=capture.turntable)).floor_plane
+    return floor
+
+
 # ---- 2. the rig ------------------------------------------------------------------------
 
 @dataclass(frozen=True)

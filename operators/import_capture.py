@@ -41,11 +41,18 @@ class DEPTHPOSE_OT_import_capture(bpy.types.Operator):
             wm.progress_begin(0, len(frames))
             try:
                 for i, (sequence, frame) in enumerate(frames):
-                    points = bpy_glue.frame_points_world(capture, frame, settings.import_stride)
+                    points = bpy_glue.frame_points_camera(capture, frame, settings.import_stride)
                     clouds[sequence].append((frame.index, points))
                     wm.progress_update(i + 1)
             finally:
                 wm.progress_end()
+            # one camera-to-world transform for clouds, scan and rig: the rig's or the
+            # scan's where the scene has them, else the capture's own floor
+            transform = bpy_glue.capture_transform(scene)
+            if transform is None:
+                from ..core import stages
+
+                transform = stages.floor_transform(stages.capture_floor(capture))
         except DepthPoseError as exc:
             self.report({'ERROR'}, str(exc))
             return {'CANCELLED'}
@@ -58,7 +65,7 @@ class DEPTHPOSE_OT_import_capture(bpy.types.Operator):
 
         first = scene.frame_start
         bpy_glue.build_capture_collection(scene, str(folder), clouds["turntable"],
-                                          clouds["poses"], first)
+                                          clouds["poses"], first, transform)
         if clouds["poses"]:
             scene.frame_end = first + len(clouds["poses"]) - 1
             scene.frame_set(first)

@@ -327,6 +327,18 @@ def test_cli_fit_exit_codes_for_bad_input(bpy, addon, tmp_path, capsys):
 
 # ---- panels -------------------------------------------------------------------------------------
 
+class _OperatorProperties:
+    """Stands in for the OperatorProperties a layout's operator() returns: only the
+    operator's own properties may be set."""
+
+    def __init__(self, rna):
+        object.__setattr__(self, "_rna", rna)
+
+    def __setattr__(self, name, value):
+        assert name in self._rna.properties, name
+        object.__setattr__(self, name, value)
+
+
 class _Layout:
     """Stands in for UILayout (panels cannot draw without a UI region): checks names."""
 
@@ -339,8 +351,9 @@ class _Layout:
 
     def operator(self, idname, **kw):
         module, name = idname.split(".")
-        getattr(getattr(self.bpy.ops, module), name).get_rna_type()
+        rna = getattr(getattr(self.bpy.ops, module), name).get_rna_type()
         self.calls.append(("operator", kw.get("text", idname)))
+        return _OperatorProperties(rna)
 
     def label(self, text="", **_kw):
         self.calls.append(("label", text))
@@ -606,3 +619,44 @@ def test_build_rig_from_a_selected_mesh_then_fit(bpy, scene, glue, capture):
                                  - truth.pose_joints[k], axis=1).mean()
            for k, p in enumerate(poses)]
     assert np.mean(err) < 25, np.round(err, 1)      # measured 19.4 (10, 7.6, 40.7)
+
+
+def _cloud_world(obj, depsgraph):
+    """World points a capture cloud shows: its mesh's vertices under the evaluated
+    object's transform (the Geometry Nodes modifier draws them as points)."""
+    evaluated = obj.evaluated_get(depsgraph)
+    co = np.array([v.co[:] for v in obj.data.vertices], dtype=np.float64)
+    m = np.array(evaluated.matrix_world, dtype=np.float64)
+    return co @ m[:3, :3].T + m[:3, 3]
+
+
+def test_fitted_body_lies_on_its_depth_points(bpy, opened, glue):
+    """Issue 11's bug: the clouds were placed without the floor (0.9 m off the body).
+    All clouds now share the rig's camera-to-world transform, also those imported
+    before the rig; and on every pose frame (re-imported denser) a fifth or more of the
+    body's vertices lie within 2 cm of the shown points (one view sees about half the
+    body; measured 33-52% in camera space on such captures)."""
+    from scipy.spatial import cKDTree
+
+    rig = glue.find_rig(opened)
+    transform = glue.rig_transform(rig.armature)
+    root = glue.find_capture_collection(opened)
+    frames = [o for o in root.all_objects if o.get(glue.ROLE) == "frame"]
+    assert frames
+    for obj in frames:       # imported before the scan and rig (hidden objects are not
+        # evaluated, so their matrix_world is stale: their placement is matrix_basis)
+        np.testing.assert_allclose(np.array(obj.matrix_basis), transform, atol=1e-6)
+    opened.depth_pose.import_stride = 2
+    assert bpy.ops.depth_pose.import_capture() == {'FINISHED'}
+    state = glue.fit_state(rig.armature)
+    root = glue.find_capture_collection(opened)
+    poses = {o[glue.INDEX]: o for o in root.all_objects if o.get(glue.SEQUENCE) == "poses"}
+    near = []
+    for k in state.frames:
+        opened.frame_set(state.first_frame + k)
+        depsgraph = bpy.context.evaluated_depsgraph_get()
+        body = glue.evaluated_vertices(rig.body, depsgraph)
+        d, _ = cKDTree(_cloud_world(poses[k], depsgraph)).query(body)
+        near.append(np.mean(d < 0.02))
+    print(f"\n  body vertices within 2 cm of the shown points: {np.round(near, 2)}")
+    assert min(near) >= 0.2, near
