@@ -197,18 +197,41 @@ def _cmd_reconstruct(args) -> int:
 
 def _add_synth_parser(sub) -> None:
     """The ``synth`` sub-command (synthetic captures with ground truth)."""
+    from .core.synth_rooms import ROOMS
+    from .core.synth_scene import SENSORS
+
     synth = sub.add_parser("synth", help="write a synthetic capture with ground truth",
-                           description="Write a synthetic Kinect v2 capture folder OUT and "
-                                       "its ground truth beside it in OUT.truth/.")
+                           description="Write a synthetic depth capture folder OUT (Kinect v2, "
+                                       "Kinect v1 or Azure Kinect) and its ground truth beside "
+                                       "it in OUT.truth/.")
     synth.add_argument("out", type=Path, help="capture folder to create")
     synth.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
     synth.add_argument("--turntable-frames", type=int, default=60, metavar="N",
                        help="frames of the 360-degree turn (default 60)")
     synth.add_argument("--pose-frames", type=int, default=10, metavar="N",
                        help="single-view frames in varied poses (default 10)")
-    synth.add_argument("--height", type=float, help="subject height in m (default: from the seed)")
+    synth.add_argument("--body", type=Path, metavar="PATH.npz",
+                       help="a body-library file (faces, vertices, joints, joint_names, "
+                            "pose_names) as the subject instead of a generated body")
+    synth.add_argument("--height", type=float, help="subject height in m, 1.2-2.2 "
+                                                    "(default: from the seed)")
     synth.add_argument("--build", type=float, help="0 thin .. 1 heavy (default: from the seed)")
     synth.add_argument("--sex", choices=("male", "female"), help="default: from the seed")
+    synth.add_argument("--room", choices=ROOMS, default="default",
+                       help="room preset (default: the floor, wall, box and chair room)")
+    synth.add_argument("--sensor", choices=tuple(SENSORS), default="kinect_v2",
+                       help="depth camera: intrinsics and noise model (default kinect_v2)")
+    synth.add_argument("--camera-height", type=float, metavar="M",
+                       help="camera height above the floor in m (default: 0.85-1.15 from the seed)")
+    synth.add_argument("--camera-tilt", type=float, metavar="DEG",
+                       help="camera pitch down in degrees, negative looks up (default: 1-4)")
+    synth.add_argument("--camera-roll", type=float, metavar="DEG",
+                       help="camera roll in degrees (default: -1.5..1.5)")
+    synth.add_argument("--low-camera", action="store_true",
+                       help="shorthand for --camera-height 0.4 --camera-tilt -8 (on the floor, "
+                            "looking slightly up)")
+    synth.add_argument("--no-sway", action="store_true",
+                       help="turn the subject rigidly (no arm and head sway)")
     synth.add_argument("--no-noise", action="store_true", help="write noise-free depth")
     synth.add_argument("--overwrite", action="store_true", help="replace OUT and OUT.truth")
     synth.set_defaults(run=_cmd_synth)
@@ -217,10 +240,17 @@ def _add_synth_parser(sub) -> None:
 def _cmd_synth(args) -> int:
     from .core import synth
 
+    cam_h, cam_t = args.camera_height, args.camera_tilt
+    if args.low_camera:
+        cam_h = 0.4 if cam_h is None else cam_h
+        cam_t = -8.0 if cam_t is None else cam_t
+    kwargs = {} if args.no_noise is False else {"noise": None}
     capture, truth = synth.write_synthetic_capture(
         args.out, seed=args.seed, turntable_frames=args.turntable_frames,
         pose_frames=args.pose_frames, height=args.height, build=args.build, sex=args.sex,
-        noise=None if args.no_noise else synth.NoiseModel(), overwrite=args.overwrite)
+        overwrite=args.overwrite, body=args.body, room=args.room, sensor=args.sensor,
+        camera_height=cam_h, camera_tilt=cam_t, camera_roll=args.camera_roll,
+        sway_deg=0.0 if args.no_sway else 1.0, **kwargs)
     print(f"wrote capture {capture} and ground truth {truth}")
     return 0
 

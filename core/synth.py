@@ -45,14 +45,18 @@ from .capture import KINECT_V2, Intrinsics, write_depth_png, write_intrinsics, w
 from .errors import DepthPoseError
 from .results import read_mesh_ply, write_mesh_ply
 from .synth_body import BODY_TO_CAMERA, Body, BodyParams, linear_blend_skin, make_body
+from .synth_library import LibraryBody, load_library_body, segment_rotations
 from .synth_poses import POSE_NAMES, build_pose, sway_rotations, to_camera_axes
-from .synth_scene import LABELS, Camera, NoiseModel, Prop, Renderer, box_distance, box_prop, \
-    chair_prop, room_props
+from .synth_rooms import ROOMS, build_room, make_stage
+from .synth_scene import LABELS, SENSORS, Camera, NoiseModel, Prop, Renderer, \
+    StructuredLightNoise, box_distance, box_prop, chair_prop, room_props
 
 J = sk.JOINT_INDEX
 TRUTH_FORMAT = "depth-pose-synth-truth"
 TRUTH_VERSION = 1
-_STREAM = {"body": 1, "scene": 2, "turntable": 3, "pose": 4, "tracker": 5, "noise": 6}
+_STREAM = {"body": 1, "scene": 2, "turntable": 3, "pose": 4, "tracker": 5, "noise": 6, "room": 7}
+#: ``noise`` default of write_synthetic_capture: the sensor's own model (SENSORS).
+SENSOR_NOISE = "sensor"
 
 
 def _rng(seed, stream, index=0):
@@ -274,23 +278,39 @@ def _turn(camera: Camera, angle_deg):
     return _axis_angle(camera.up(), angle_deg)
 
 
-def _layout_scene(body: Body, rng, intr):
-    """Camera, turntable distance and props for one capture."""
+def _layout_scene(body: Body, rng, intr, camera_override=None):
+    """Camera, turntable distance and props for one capture.
+
+    camera_override: dict of Camera fields (height, pitch_deg, roll_deg) replacing the
+    drawn ones (the draws still happen, so the rest of the layout keeps its numbers).
+    """
     camera = Camera(height=float(rng.uniform(0.85, 1.15)), pitch_deg=float(rng.uniform(1.0, 4.0)),
                     roll_deg=float(rng.uniform(-1.5, 1.5)))
+    legacy = not camera_override and intr == KINECT_V2
+    if camera_override:
+        camera = Camera(**{**camera.__dict__, **camera_override})
     px = float(rng.uniform(-0.15, 0.15))
     extra = float(rng.uniform(0.0, 0.25))
     d = 2.0
+    d_max = 3.4 if legacy else intr.depth_max - 0.9      # the first version's limit for v2
     while True:
         placed = _place(body, camera, px, d)
         c = placed.offset
         ok = all(_in_view((placed.vertices - c) @ _turn(camera, a).T + c, intr, 10)
                  for a in (0, 45, 90, 135))
-        if ok or d > 3.4:
+        if ok or d > d_max:
             break
         d += 0.05
+    if not ok and not legacy:
+        raise DepthPoseError(
+            f"a camera {camera.height:.2f} m high, pitched {camera.pitch_deg:.1f} deg down and "
+            f"rolled {camera.roll_deg:.1f} deg does not see the whole turning subject anywhere "
+            f"from 2.0 to {d_max:.1f} m; raise a tilted camera (--camera-height), tilt it less "
+            "(--camera-tilt) or use a sensor with a wider view")
     d = d + extra
     wall = float(max(rng.uniform(3.5, 4.2), d + 1.0))
+    if intr.depth_max < 4.5:                               # a short-range sensor sees its wall
+        wall = max(min(wall, intr.depth_max - 0.25), d + 0.6)
     props = room_props(camera, wall, float(rng.uniform(-8, 8)))
     side = 1.0 if rng.random() < 0.5 else -1.0
     lateral = lambda z, frac: frac * z * np.tan(np.radians(33.0))  # noqa: E731
@@ -346,32 +366,100 @@ def _pose_json(pose: sk.Pose):
             "root_translation": _r(pose.root_translation, 7)}
 
 
+def _clearance_scene(props):
+    """An open3d scene of the props other than the floor, for distance queries."""
+    import open3d as o3d
+
+    scene = o3d.t.geometry.RaycastingScene()
+    for p in props:
+        if p.name == "floor":
+            continue
+        m = o3d.t.geometry.TriangleMesh()
+        m.vertex.positions = o3d.core.Tensor(np.asarray(p.vertices, np.float32))
+        m.triangle.indices = o3d.core.Tensor(np.asarray(p.faces, np.int32))
+        scene.add_triangles(m)
+    return scene
+
+
+def _clear_of_room(verts_cam, scene, clearance):
+    """Every 7th vertex at least ``clearance`` m from every prop (exact distance)."""
+    import open3d as o3d
+
+    d = scene.compute_distance(o3d.core.Tensor(np.asarray(verts_cam[::7], np.float32)),
+                               nthreads=1).numpy()
+    return bool(d.min() > clearance)
+
+
+#: Pose-frame clearance to props (m): 8 cm in the rooms (a person keeps off furniture);
+#: 3 mm in ``clutter``, whose props are meant to touch the subject.
+_POSE_CLEARANCE = {"clutter": 0.003}
+
+
 def write_synthetic_capture(out, seed: int = 0, turntable_frames: int = 60, pose_frames: int = 10,
                             height: float | None = None, build: float | None = None,
                             sex: str | None = None, sway_deg: float = 1.0,
-                            noise: NoiseModel | None = NoiseModel(),
+                            noise=SENSOR_NOISE,
                             tracker: TrackerModel = TrackerModel(), clean_depth: bool = True,
-                            overwrite: bool = False) -> tuple[Path, Path]:
+                            overwrite: bool = False, body=None, room: str = "default",
+                            sensor: str = "kinect_v2", camera_height: float | None = None,
+                            camera_tilt: float | None = None,
+                            camera_roll: float | None = None) -> tuple[Path, Path]:
     """Write capture ``out`` (CAPTURE_FORMAT.md) and its truth ``out.truth`` beside it.
 
-    Subject parameters left None are drawn from the seed. ``noise=None`` writes
-    noise-free depth. Returns (capture folder, truth folder).
+    Subject parameters left None are drawn from the seed. ``body``: a library body
+    (path of a library .npz, or a synth_library.LibraryBody) instead of a generated one
+    (then height, build and sex must be None): its standard pose turns on the turntable
+    (with ``sway_deg`` of sway through the generator's weights on its true joints; 0 for
+    a rigid turn) and its other poses, cycled, are the pose frames, their true joints
+    the library's. ``room``: one of synth_rooms.ROOMS. ``sensor``: a key of
+    synth_scene.SENSORS (intrinsics and noise). ``noise``: the sensor's model by
+    default, a NoiseModel / StructuredLightNoise of your own, or None for noise-free
+    depth. camera_height (m), camera_tilt (deg, pitch down; negative looks up),
+    camera_roll (deg) replace the drawn camera. Returns (capture folder, truth folder).
     """
     out = Path(out)
     truth_dir = out.with_name(out.name + ".truth")
     if turntable_frames < 1 or pose_frames < 0:
         raise DepthPoseError("turntable_frames must be >= 1 and pose_frames >= 0")
+    if room not in ROOMS:
+        raise DepthPoseError(f"room {room!r} is not one of {', '.join(ROOMS)}")
+    if sensor not in SENSORS:
+        raise DepthPoseError(f"sensor {sensor!r} is not one of {', '.join(SENSORS)}")
+    if camera_height is not None and not 0.2 <= camera_height <= 3.0:
+        raise DepthPoseError(f"camera height {camera_height} m is outside 0.2-3.0 m")
+    if camera_tilt is not None and not -30.0 <= camera_tilt <= 60.0:
+        raise DepthPoseError(f"camera tilt {camera_tilt} deg is outside -30 (up) .. 60 (down)")
+    if camera_roll is not None and not -30.0 <= camera_roll <= 30.0:
+        raise DepthPoseError(f"camera roll {camera_roll} deg is outside -30 .. 30")
+    lib = None
+    if body is not None:
+        if height is not None or build is not None or sex is not None:
+            raise DepthPoseError("height, build and sex describe a generated body; a library "
+                                 "body (--body) has its own: leave them out")
+        lib = body if isinstance(body, LibraryBody) else load_library_body(body)
     for folder in (out, truth_dir):
         if folder.exists():
             if not overwrite:
                 raise DepthPoseError(f"{folder}: already exists; choose another OUT or pass "
                                      "--overwrite")
             shutil.rmtree(folder)
-    intr = KINECT_V2
-    params = _params(seed, height, build, sex)
-    body = make_body(params)
-    camera, px, dist, props = _layout_scene(body, _rng(seed, "scene"), intr)
-    rest = _place(body, camera, px, dist)
+    spec = SENSORS[sensor]
+    intr = spec.intrinsics
+    if isinstance(noise, str) and noise == SENSOR_NOISE:
+        noise = spec.noise
+    if lib is None:
+        params = _params(seed, height, build, sex)
+        sbody = make_body(params)
+    else:
+        sbody = lib.body
+        params = sbody.params
+    override = {k: float(v) for k, v in (("height", camera_height), ("pitch_deg", camera_tilt),
+                                         ("roll_deg", camera_roll)) if v is not None}
+    camera, px, dist, props = _layout_scene(sbody, _rng(seed, "scene"), intr, override)
+    rest = _place(sbody, camera, px, dist)
+    if room != "default":
+        stage = make_stage(camera, rest.vertices, rest.offset, intr.depth_max - 0.3)
+        props = build_room(room, stage, _rng(seed, "room"), seed, intr)
     A0 = rest.body_to_camera
     renderer = Renderer(intr)
     static = [(p.vertices, p.faces, p.label) for p in props]
@@ -401,7 +489,7 @@ def write_synthetic_capture(out, seed: int = 0, turntable_frames: int = 60, pose
         tracker_log.append({"sequence": seq, "frame": k, "convention": convention, **info})
 
     # turntable
-    sway = to_camera_axes(sway_rotations(body.joints, turntable_frames, _rng(seed, "turntable"),
+    sway = to_camera_axes(sway_rotations(sbody.joints, turntable_frames, _rng(seed, "turntable"),
                                          sway_deg), A0)
     root = J["ShoulderCenter"]
     axis_point = rest.offset.copy()                       # on the floor under the body centre
@@ -425,13 +513,24 @@ def write_synthetic_capture(out, seed: int = 0, turntable_frames: int = 60, pose
     up = camera.up()
     floor = camera.floor_plane()
     pose_entries = []
+    room_scene = None if room == "default" else _clearance_scene(props)
+    clearance = _POSE_CLEARANCE.get(room, 0.08)
     for i in range(pose_frames):
-        name = POSE_NAMES[i % len(POSE_NAMES)]
         rng = _rng(seed, "pose", i)
-        local = to_camera_axes(build_pose(name, body.joints, rng, float(rng.uniform(0.85, 1.1))), A0)
-        yaw = float(rng.uniform(-40, 40))
-        local[root] = _axis_angle(up, yaw) @ local[root]
-        base = rest.posed(sk.Pose(local, np.zeros(3)))
+        if lib is None:
+            name = POSE_NAMES[i % len(POSE_NAMES)]
+            local = to_camera_axes(build_pose(name, sbody.joints, rng, float(rng.uniform(0.85, 1.1))), A0)
+            yaw = float(rng.uniform(-40, 40))
+            local[root] = _axis_angle(up, yaw) @ local[root]
+            base = rest.posed(sk.Pose(local, np.zeros(3)))
+            base_joints = None
+        else:
+            kp = i % len(lib.pose_names)
+            name = lib.pose_names[kp]
+            yaw = float(rng.uniform(-20, 20))             # the library's poses face -y: keep near
+            M = _axis_angle(up, yaw) @ A0
+            base = lib.pose_vertices[kp] @ M.T + rest.offset
+            base_joints = lib.pose_joints[kp] @ M.T + rest.offset
         lift = -(base @ floor[:3] + floor[3]).min() + 0.0005    # lowest point on the floor
         target_x, target_z = px + float(rng.uniform(-0.3, 0.3)), dist + float(rng.uniform(-0.1, 0.35))
         for attempt in range(40):
@@ -439,20 +538,30 @@ def write_synthetic_capture(out, seed: int = 0, turntable_frames: int = 60, pose
             t_world = np.array([target_x - cw[0], 0.0, target_z - cw[2]])
             t = camera.to_camera(t_world[None])[0] + lift * up
             verts = base + t
-            if _in_view(verts, intr) and _clear_of_props(verts, camera, props):
+            clear = _clear_of_props(verts, camera, props) if room_scene is None \
+                else _clear_of_room(verts, room_scene, clearance)
+            if _in_view(verts, intr) and clear:
                 break
             target_x = px + 0.7 * (target_x - px)
             target_z += 0.05
         else:
             raise DepthPoseError(f"seed {seed}: could not place pose frame {i} ({name}) in view")
-        pose = sk.Pose(local, t)
-        joints, world = sk.forward_kinematics(rest.joints, pose)
+        if lib is None:
+            pose = sk.Pose(local, t)
+            joints, world = sk.forward_kinematics(rest.joints, pose)
+        else:
+            pose = None
+            joints = base_joints + t
+            world = segment_rotations(rest.vertices, verts, rest.weights)
         render("poses", i, verts)
         skeleton("poses", i, joints, world, "opencv" if i % 2 == 0 else "kinect")
         write_mesh_ply(truth_dir / "poses" / f"mesh_{i:04d}.ply", verts, rest.faces)
-        pose_entries.append({"frame": i, "name": name, "yaw_deg": round(yaw, 4),
-                             "joints": _r(joints, 7), "pose": _pose_json(pose),
-                             "mesh": f"poses/mesh_{i:04d}.ply"})
+        entry = {"frame": i, "name": name, "yaw_deg": round(yaw, 4), "joints": _r(joints, 7),
+                 "pose": None if pose is None else _pose_json(pose),
+                 "mesh": f"poses/mesh_{i:04d}.ply"}
+        if lib is not None:
+            entry["library_pose"] = name
+        pose_entries.append(entry)
     write_intrinsics(out / "intrinsics.json", intr)
     # truth
     write_mesh_ply(truth_dir / "rest_mesh.ply", rest.vertices, rest.faces)
@@ -474,7 +583,7 @@ def write_synthetic_capture(out, seed: int = 0, turntable_frames: int = 60, pose
         "camera": {"height_m": round(camera.height, 6), "pitch_down_deg": round(camera.pitch_deg, 6),
                    "roll_deg": round(camera.roll_deg, 6), "camera_to_level": _r(camera.R_cw, 9)},
         "floor_plane": _r(floor, 9), "up": _r(up, 9),
-        "noise": None if noise is None else {**noise.__dict__, "wiggle_phase": wiggle_phase},
+        "noise": None if noise is None else {**noise.to_dict(), "wiggle_phase": wiggle_phase},
         "rest_joints": _r(rest.joints, 7),
         "rest_landmarks": {k: _r(v, 7) for k, v in sorted(rest.landmarks.items())},
         "body_to_camera": _r(A0, 9), "body_offset": _r(rest.offset, 7),
@@ -486,6 +595,13 @@ def write_synthetic_capture(out, seed: int = 0, turntable_frames: int = 60, pose
         "labels": LABELS,
         "tracker": {"model": tracker.__dict__ | {"gross_offset": list(tracker.gross_offset)},
                     "bias": {k: _r(v, 6) for k, v in bias.items()}, "frames": tracker_log},
+        "room": room, "sensor": sensor,
+        "body": ({"source": "synth"} if lib is None else
+                 {"source": "library", "name": lib.name, "file": lib.path.name,
+                  "poses": list(lib.pose_names),
+                  "weights": "generator inverse-distance weights on the library's true joints "
+                             "(carry the turntable sway only; pose frames are the library's "
+                             "own meshes)"}),
     }
     text = json.dumps(truth, indent=1, allow_nan=False)
     (truth_dir / "truth.json").write_text(text + "\n", encoding="utf-8")
@@ -504,6 +620,13 @@ class Truth:
     space to turntable frame k (the turn; sway is in turntable_poses);
     turntable_joints (N, 18, 3); pose_joints (P, 18, 3), pose_names (P,), floor_plane
     (4,) n.x + d = 0 with n up; info: the whole truth.json.
+
+    ``poses[i]`` is the sk.Pose of pose frame i, or None when the subject is a library
+    body (its pose frames are the library's own meshes, not an LBS of ours): use
+    :meth:`pose_mesh` for the true surface and ``pose_joints`` for the joints. The
+    weights of a library body are the generator's on its true joints (they carry the
+    turntable sway only). ``info["room"]``, ``info["sensor"]``, ``info["body"]`` say
+    how the capture was made.
     """
 
     root: Path
@@ -572,5 +695,6 @@ def read_truth(path) -> Truth:
         turntable_poses=tuple(_pose_from_json(e["pose"]) for e in tt),
         pose_joints=np.asarray([e["joints"] for e in info["poses"]]).reshape(-1, sk.NUM_JOINTS, 3),
         pose_names=tuple(e["name"] for e in info["poses"]),
-        poses=tuple(_pose_from_json(e["pose"]) for e in info["poses"]),
+        poses=tuple(None if e.get("pose") is None else _pose_from_json(e["pose"])
+                    for e in info["poses"]),
         info=info)

@@ -17,17 +17,24 @@ Noise model (per pixel, all independent unless said):
   0.2% isolated random pixels; 0-3 small blobs (radius 2-5 px) a frame; no reading
   outside [depth_min, depth_max];
 - quantisation to 1 mm (the PNG).
+
+That is :class:`NoiseModel` (time of flight; ``AZURE_NFOV_NOISE`` is the same kind
+with Azure Kinect numbers). :class:`StructuredLightNoise` is Kinect v1's (see its
+docstring). ``SENSORS`` holds each sensor's intrinsics and noise: the one source of
+truth for both.
 """
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import ClassVar
 
 import numpy as np
 
-from .capture import Intrinsics
+from .capture import KINECT_V2, Intrinsics
 
-#: Label values of the truth label images.
-LABELS = {"none": 0, "body": 1, "floor": 2, "wall": 3, "box": 4, "chair": 5}
+#: Label values of the truth label images. "person" is a second person (not the subject).
+LABELS = {"none": 0, "body": 1, "floor": 2, "wall": 3, "box": 4, "chair": 5, "curtain": 6,
+          "shelf": 7, "door": 8, "door_frame": 9, "bag": 10, "person": 11}
 
 
 @dataclass(frozen=True)
@@ -46,11 +53,112 @@ class NoiseModel:
     grazing_end_deg: float = 88.0
     random_dropout: float = 0.002
     max_blobs: int = 3
+    kind: ClassVar[str] = "tof"
 
     def axial_sigma(self, z, cos_incidence):
         """Axial s.d. (m) at depth z (m) and cos(incidence), arrays of one shape."""
         return (self.axial_base + self.axial_quad * z * z) / np.sqrt(
             np.maximum(cos_incidence, 0.2))
+
+    def to_dict(self) -> dict:
+        """The numbers (truth.json)."""
+        return dict(self.__dict__)
+
+
+#: Azure Kinect NFOV unbinned, time of flight like Kinect v2 with its own numbers.
+#: Axial: 0.4 mm + 0.12 mm z^2 (0.9 mm at 2 m, 1.5 mm at 3 m) and a 1.5 mm systematic
+#: wiggle: Tolgyessy et al. 2021 (Sensors 21(2), "Evaluation of the Azure Kinect and its
+#: comparison to Kinect V1 and Kinect V2") report random error ~1-2 mm s.d. and
+#: systematic error ~1-2 mm at 1-3 m; the wiggle period is unknown to us (Kinect v2's
+#: kept). The SDK invalidates most mixed pixels at depth edges, so fewer mixed values
+#: and more edge holes than Kinect v2 (0.3 / 0.45, our choice, not fitted to anything).
+AZURE_NFOV_NOISE = NoiseModel(axial_base=0.0004, axial_quad=0.00012, wiggle_amplitude=0.0015,
+                              lateral_px=0.15, mixed_fraction=0.3, edge_drop_fraction=0.45,
+                              grazing_start_deg=75.0, random_dropout=0.001)
+
+
+@dataclass(frozen=True)
+class StructuredLightNoise:
+    """Kinect v1 (PrimeSense structured light) depth noise. Lengths in metres.
+
+    The sensor measures disparity d = f b / z (px) against its projector, ``baseline``
+    b = 7.5 cm to the camera's +x. Per pixel:
+    - disparity noise: normal, ``disparity_sigma_px`` independent per pixel plus a
+      spatially correlated part (``correlated_sigma_px``, Gaussian-smoothed over
+      ``correlation_px``: the matching window), then quantised to ``disparity_step_px``
+      = 1/8 px; depth steps z^2 / (f b) / 8 (2.9 cm at 3 m). Total axial s.d.
+      z^2 / (f b) * sqrt(0.05^2 + 0.05^2 + (1/8)^2 / 12) px = 2.0e-3 z^2 m (18 mm at
+      3 m): the middle of the 1.4e-3 .. 2.8e-3 z^2 of Khoshelham & Elberink 2012
+      (Sensors 12(2)), chosen there, not fitted;
+    - shadows: no reading where the projector's ray to the surface is blocked (the
+      band left of each foreground object), exact by a second ray cast;
+    - edges: the matching window fattens the foreground; pixels at a depth jump over
+      ``edge_jump`` take the nearest neighbour's depth (``edge_fatten_fraction``) or
+      are dropped (``edge_drop_fraction``);
+    - dropouts: incidence beyond ``grazing_start_deg`` (rising to 1 at
+      ``grazing_end_deg``), isolated random pixels, 0-``max_blobs`` blobs; no ToF wiggle,
+      no mixed values between fore- and background;
+    - no reading outside [depth_min, depth_max], 1 mm PNG quantisation.
+    """
+
+    baseline: float = 0.075
+    disparity_step_px: float = 0.125
+    disparity_sigma_px: float = 0.05
+    correlated_sigma_px: float = 0.05
+    correlation_px: float = 3.0
+    lateral_px: float = 0.2
+    edge_jump: float = 0.04
+    edge_fatten_fraction: float = 0.5
+    edge_drop_fraction: float = 0.3
+    grazing_start_deg: float = 70.0
+    grazing_end_deg: float = 85.0
+    random_dropout: float = 0.003
+    max_blobs: int = 4
+    kind: ClassVar[str] = "structured_light"
+
+    def axial_sigma(self, z, focal_px):
+        """Axial s.d. (m) at depth z (m) for a camera of focal length ``focal_px``."""
+        px = np.sqrt(self.disparity_sigma_px ** 2 + self.correlated_sigma_px ** 2
+                     + self.disparity_step_px ** 2 / 12.0)
+        return np.asarray(z) ** 2 / (focal_px * self.baseline) * px
+
+    def depth_levels(self, focal_px, z_min, z_max):
+        """(N,) the depths (m) the quantised disparity can take in [z_min, z_max]."""
+        fb = focal_px * self.baseline
+        k = np.arange(np.ceil(fb / z_max / self.disparity_step_px),
+                      np.floor(fb / z_min / self.disparity_step_px) + 1)
+        return np.sort(fb / (k * self.disparity_step_px))
+
+    def to_dict(self) -> dict:
+        return {"kind": self.kind, **self.__dict__}
+
+
+#: Kinect v1 at 640x480: fx = fy = 525, cx 319.5, cy 239.5 (the nominal values of
+#: OpenNI / ROS openni_camera and the TUM RGB-D benchmark's default). Range 0.5-5 m:
+#: OpenNI returns readings from 0.5 m to ~10 m, but beyond 5 m the s.d. passes 5 cm.
+KINECT_V1 = Intrinsics(width=640, height=480, fx=525.0, fy=525.0, cx=319.5, cy=239.5,
+                       depth_scale=0.001, depth_min=0.5, depth_max=5.0, fps=30.0)
+#: Azure Kinect NFOV unbinned 640x576: fx 504.6, fy 504.7, cx 333.3, cy 305.3 from one
+#: device's factory calibration (the pyk4a test recording's calibration.json, depth
+#: camera: normalised 0.4928, 0.4929, 0.5130, 0.5169 of its 1024 px sensor, minus the
+#: NFOV crop offset 192, 224 px); its lens distortion is not modelled. Range
+#: 0.5-3.86 m (Microsoft's Azure Kinect hardware specification, NFOV unbinned).
+AZURE_NFOV = Intrinsics(width=640, height=576, fx=504.6, fy=504.7, cx=333.3, cy=305.3,
+                        depth_scale=0.001, depth_min=0.5, depth_max=3.86, fps=30.0)
+
+
+@dataclass(frozen=True)
+class Sensor:
+    """A depth camera model: intrinsics (contract's intrinsics.json) and its noise."""
+
+    name: str
+    intrinsics: Intrinsics
+    noise: object
+
+
+SENSORS = {"kinect_v2": Sensor("kinect_v2", KINECT_V2, NoiseModel()),
+           "kinect_v1": Sensor("kinect_v1", KINECT_V1, StructuredLightNoise()),
+           "azure_nfov": Sensor("azure_nfov", AZURE_NFOV, AZURE_NFOV_NOISE)}
 
 
 @dataclass(frozen=True)
@@ -205,7 +313,7 @@ class Renderer:
         return (out["t_hit"].numpy(), out["geometry_ids"].numpy().astype(np.int64),
                 out["primitive_normals"].numpy())
 
-    def render(self, meshes, rng=None, noise: NoiseModel | None = None, wiggle_phase=0.0):
+    def render(self, meshes, rng=None, noise=None, wiggle_phase=0.0):
         """Depth (H, W) float64 m (0 = no reading) and labels (H, W) uint8.
 
         meshes: list of (vertices (N, 3), faces (M, 3), label), camera space. Without
@@ -228,6 +336,8 @@ class Renderer:
         depth = np.where(hit, t, 0.0).astype(np.float64)          # t is z: dirs have z = 1
         if noise is None:
             return depth, labels
+        if noise.kind == "structured_light":
+            return self._add_structured_light_noise(scene, depth, normals, dirs, rng, noise), labels
         return self._add_noise(scene, depth, normals, dirs, rng, noise, wiggle_phase), labels
 
     def _add_noise(self, scene, depth, normals, dirs, rng, nm: NoiseModel, wiggle_phase):
@@ -278,5 +388,62 @@ class Renderer:
             cu, cv, r = rng.uniform(0, W), rng.uniform(0, H), rng.uniform(2, 5)
             drop |= (uu - cu) ** 2 + (vv - cv) ** 2 < r * r
         out[drop | ~valid] = 0.0
+        out[(out < intr.depth_min) | (out > intr.depth_max)] = 0.0
+        return out
+
+    def _add_structured_light_noise(self, scene, depth, normals, dirs, rng,
+                                    nm: StructuredLightNoise):
+        """Kinect v1 noise on the ray-cast depth (H, W) m; see StructuredLightNoise."""
+        from scipy import ndimage
+
+        intr = self.intr
+        H, W = depth.shape
+        valid = depth > 0
+        P = dirs * depth[..., None]                                     # (H, W, 3) m
+        # shadows: the projector's ray to each surface point is blocked
+        proj = np.array([nm.baseline, 0.0, 0.0])
+        to_p = P[valid] - proj
+        dist = np.linalg.norm(to_p, axis=1)
+        rays = np.concatenate([np.broadcast_to(proj, to_p.shape), to_p / dist[:, None]], 1)
+        import open3d as o3d
+
+        t_proj = scene.cast_rays(o3d.core.Tensor(rays.astype(np.float32)),
+                                 nthreads=1)["t_hit"].numpy()
+        shadow = np.zeros((H, W), bool)
+        shadow[valid] = t_proj < dist - 0.01
+        # disparity noise (independent + smooth) and 1/8 px quantisation
+        fb = intr.fx * nm.baseline
+        smooth = ndimage.gaussian_filter(rng.normal(0.0, 1.0, (H, W)), nm.correlation_px,
+                                         mode="reflect")
+        smooth *= 2.0 * np.sqrt(np.pi) * nm.correlation_px   # unit s.d. (white noise, 2-D)
+        disp = fb / np.where(valid, depth, 1.0)
+        disp += rng.normal(0.0, nm.disparity_sigma_px, (H, W)) + nm.correlated_sigma_px * smooth
+        disp = np.maximum(np.round(disp / nm.disparity_step_px), 1.0) * nm.disparity_step_px
+        out = np.where(valid, fb / disp, 0.0)
+        # edges: the matching window fattens the foreground, or loses the pixel
+        far = np.where(valid, depth, 10.0)
+        near3 = ndimage.minimum_filter(far, 3, mode="nearest")
+        edge = (ndimage.maximum_filter(far, 3, mode="nearest") - near3) > nm.edge_jump
+        u01 = rng.random((H, W))
+        fatten = edge & (u01 < nm.edge_fatten_fraction) & (near3 < 10.0)
+        near_q = np.where(near3 < 10.0, fb / (np.round(fb / np.minimum(near3, 9.0)
+                                                        / nm.disparity_step_px)
+                                               * nm.disparity_step_px), 0.0)
+        out = np.where(fatten, near_q, out)
+        drop = edge & (u01 >= nm.edge_fatten_fraction) & \
+            (u01 < nm.edge_fatten_fraction + nm.edge_drop_fraction)
+        drop |= shadow & ~fatten
+        unit = dirs / np.linalg.norm(dirs, axis=2, keepdims=True)
+        cos_i = np.abs(np.einsum("hwc,hwc->hw", np.nan_to_num(normals), unit))
+        inc = np.degrees(np.arccos(np.clip(cos_i, 0, 1)))
+        p_graze = np.clip((inc - nm.grazing_start_deg) / (nm.grazing_end_deg - nm.grazing_start_deg),
+                          0, 1) ** 2
+        drop |= (rng.random((H, W)) < p_graze) & ~fatten
+        drop |= rng.random((H, W)) < nm.random_dropout
+        vv, uu = np.mgrid[0:H, 0:W]
+        for _ in range(int(rng.integers(0, nm.max_blobs + 1))):
+            cu, cv, r = rng.uniform(0, W), rng.uniform(0, H), rng.uniform(2, 6)
+            drop |= (uu - cu) ** 2 + (vv - cv) ** 2 < r * r
+        out[drop | ~(valid | fatten)] = 0.0
         out[(out < intr.depth_min) | (out > intr.depth_max)] = 0.0
         return out
