@@ -513,6 +513,7 @@ def write_synthetic_capture(out, seed: int = 0, turntable_frames: int = 60, pose
     up = camera.up()
     floor = camera.floor_plane()
     pose_entries = []
+    legacy = room == "default" and sensor == "kinect_v2" and not override
     room_scene = None if room == "default" else _clearance_scene(props)
     clearance = _POSE_CLEARANCE.get(room, 0.08)
     for i in range(pose_frames):
@@ -533,6 +534,7 @@ def write_synthetic_capture(out, seed: int = 0, turntable_frames: int = 60, pose
             base_joints = lib.pose_joints[kp] @ M.T + rest.offset
         lift = -(base @ floor[:3] + floor[3]).min() + 0.0005    # lowest point on the floor
         target_x, target_z = px + float(rng.uniform(-0.3, 0.3)), dist + float(rng.uniform(-0.1, 0.35))
+        z0 = target_z
         for attempt in range(40):
             cw = camera.to_world(rest.joints[root][None])[0]
             t_world = np.array([target_x - cw[0], 0.0, target_z - cw[2]])
@@ -542,10 +544,16 @@ def write_synthetic_capture(out, seed: int = 0, turntable_frames: int = 60, pose
                 else _clear_of_room(verts, room_scene, clearance)
             if _in_view(verts, intr) and clear:
                 break
-            target_x = px + 0.7 * (target_x - px)
-            target_z += 0.05
+            if legacy:
+                target_x = px + 0.7 * (target_x - px)
+                target_z += 0.05
+            else:              # nearer and farther in turn (walls behind), toward the axis
+                target_x = px + 0.85 * (target_x - px)
+                target_z = z0 + 0.05 * ((attempt + 2) // 2) * (1 if attempt % 2 == 0 else -1)
         else:
-            raise DepthPoseError(f"seed {seed}: could not place pose frame {i} ({name}) in view")
+            raise DepthPoseError(f"seed {seed}: could not place pose frame {i} ({name}) in view "
+                                 "and clear of the props; a tilted camera may need more height "
+                                 "(--camera-height) or less tilt (--camera-tilt)")
         if lib is None:
             pose = sk.Pose(local, t)
             joints, world = sk.forward_kinematics(rest.joints, pose)

@@ -110,8 +110,8 @@ class StructuredLightNoise:
     edge_jump: float = 0.04
     edge_fatten_fraction: float = 0.5
     edge_drop_fraction: float = 0.3
-    grazing_start_deg: float = 70.0
-    grazing_end_deg: float = 85.0
+    grazing_start_deg: float = 76.0     # Kinect v2's numbers: we know no better for v1
+    grazing_end_deg: float = 88.0
     random_dropout: float = 0.003
     max_blobs: int = 4
     kind: ClassVar[str] = "structured_light"

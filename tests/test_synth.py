@@ -1,11 +1,15 @@
 """Synthetic captures with ground truth (core/synth*.py): the data every later test uses.
 
 The session fixtures ``synth_capture`` (capture folder, truth folder) and ``synth_truth``
-live in conftest.py, for every test file.
+live in conftest.py, for every test file. ``lib_capture`` and ``room_truths`` (here) use
+the held-out library body tests/data/bodies/dev_teen.npz.
 """
 import json
+from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
+import pytest
 from conftest import SYNTH_POSES as POSES
 from conftest import SYNTH_SEED as SEED
 from conftest import SYNTH_TURNTABLE as TURNTABLE
@@ -14,8 +18,9 @@ from scipy import ndimage
 
 from depth_pose.core import capture as cp
 from depth_pose.core import skeleton as sk
-from depth_pose.core import synth
-from depth_pose.core.synth_scene import LABELS, NoiseModel
+from depth_pose.core import synth, synth_scene
+from depth_pose.core.errors import DepthPoseError
+from depth_pose.core.synth_scene import LABELS, SENSORS, NoiseModel, Renderer, box_distance
 
 
 def _o3d_scene(V, F):
@@ -301,3 +306,241 @@ def test_noise_model_numbers():
     nm = NoiseModel()
     assert 0.0012 < nm.axial_sigma(np.array(2.0), np.array(1.0)) < 0.002
     assert 0.0025 < nm.axial_sigma(np.array(3.0), np.array(1.0)) < 0.0032
+
+
+# ---- library bodies, rooms, cameras, sensors (issue 10, part 4) -------------------------
+
+TEEN = Path(__file__).parent / "data" / "bodies" / "dev_teen.npz"
+LIB_TURNTABLE, LIB_POSES = 12, 3
+
+
+def _rigid_fit(a, b):
+    """R, t minimising |R a + t - b| over rows (Kabsch), and the max residual (m)."""
+    ca, cb = a.mean(0), b.mean(0)
+    u, _, vt = np.linalg.svd((a - ca).T @ (b - cb))
+    d = np.sign(np.linalg.det(vt.T @ u.T))
+    R = vt.T @ np.diag([1, 1, d]) @ u.T
+    t = cb - R @ ca
+    return R, t, np.abs(a @ R.T + t - b).max()
+
+
+@pytest.fixture(scope="session")
+def lib_capture(tmp_path_factory):
+    """dev_teen (held-out library body) in the default room, Kinect v2 noise."""
+    root = tmp_path_factory.mktemp("synth_lib")
+    cap, tr = synth.write_synthetic_capture(root / "teen", seed=3, turntable_frames=LIB_TURNTABLE,
+                                            pose_frames=LIB_POSES, body=TEEN)
+    return cap, synth.read_truth(tr)
+
+
+@pytest.fixture(scope="session")
+def room_truths(tmp_path_factory):
+    """One noise-free turntable frame and one pose frame of dev_teen per room preset."""
+    root = tmp_path_factory.mktemp("synth_rooms")
+    out = {}
+    for room in ("corridor", "living", "clutter", "two_people", "random"):
+        cap, tr = synth.write_synthetic_capture(root / room, seed=11, turntable_frames=1,
+                                                pose_frames=1, body=TEEN, room=room, noise=None)
+        out[room] = (cap, synth.read_truth(tr))
+    return out
+
+
+def test_library_capture_reads_and_matches_its_mesh(lib_capture):
+    """Reads with open_capture; the noise-free depth is a cast of the true mesh to 0.5 mm
+    on body pixels; the noisy depth within the Kinect v2 model there (as for synth bodies)."""
+    cap_dir, truth = lib_capture
+    capture = cp.open_capture(cap_dir)
+    assert len(capture.turntable) == LIB_TURNTABLE and len(capture.poses) == LIB_POSES
+    assert capture.intrinsics == cp.KINECT_V2
+    intr = truth.intrinsics
+    frames = [("turntable", k, truth.posed_vertices(truth.turntable_poses[k])) for k in (0, 5)]
+    frames += [("poses", i, truth.pose_mesh(i)[0]) for i in range(LIB_POSES)]
+    for seq, k, V in frames:
+        t = _cast_depth(V, truth.faces, intr)
+        lab = truth.label(seq, k)
+        body = np.isfinite(t) & (lab == LABELS["body"])
+        assert body.sum() > 4000, (seq, k)
+        assert ((lab == LABELS["body"]) & ~np.isfinite(t)).sum() == 0
+        clean = np.asarray(Image.open(truth.root / seq / f"depth_clean_{k:04d}.png"),
+                           np.float64) * intr.depth_scale
+        assert np.abs(clean[body] - t[body]).max() <= 0.0005 + 1e-6
+        d = capture.depth((capture.turntable if seq == "turntable" else capture.poses)[k])
+        tf = np.where(np.isfinite(t), t, 9.0)
+        interior = ndimage.binary_erosion(np.isfinite(t), iterations=2) & \
+            (ndimage.maximum_filter(tf, 5) - ndimage.minimum_filter(tf, 5) < 0.03) & (d > 0)
+        r = (d - t)[interior]
+        assert abs(np.median(r)) < 0.0015 and 1.4826 * np.median(np.abs(r - np.median(r))) < 0.004
+
+
+def test_library_truth_joints_are_the_librarys(lib_capture):
+    """Rest joints and mesh are the library's standard pose, pose-frame joints and meshes
+    its other poses, each moved rigidly (to 0.01 mm); poses are None; feet on the floor."""
+    _, truth = lib_capture
+    with np.load(TEEN) as z:
+        LV, LJ, names = z["vertices"].astype(float), z["joints"].astype(float), list(z["pose_names"])
+    R, t, err = _rigid_fit(LJ[0], truth.rest_joints)
+    assert err < 1e-5
+    assert np.abs(LV[0] @ R.T + t - truth.rest_vertices).max() < 1e-5
+    assert truth.info["body"]["source"] == "library" and truth.params.height == pytest.approx(1.641, abs=0.002)
+    n, d = truth.floor_plane[:3], truth.floor_plane[3]
+    for i in range(LIB_POSES):
+        k = 1 + i % (len(names) - 1)
+        assert truth.pose_names[i] == names[k] and truth.poses[i] is None
+        R, t, err = _rigid_fit(LJ[k], truth.pose_joints[i])
+        assert err < 1e-5
+        V, _ = truth.pose_mesh(i)
+        assert np.abs(LV[k] @ R.T + t - V).max() < 1e-5
+        assert 0.0 <= (V @ n + d).min() < 0.002                   # lowest point on the floor
+    # the tracker stays in its designed range on a body it was not built on
+    capture = cp.open_capture(lib_capture[0])
+    for f in capture.poses:
+        e = np.linalg.norm(capture.skeleton(f).joints - truth.pose_joints[f.index], axis=1).mean()
+        assert 0.02 < e < 0.09, e
+
+
+def test_rooms_render_their_props_and_keep_the_subject_visible(room_truths):
+    """Each preset's props are seen with their labels; the subject is at least 85% unoccluded
+    (pixels where it is the nearest surface / pixels its own cast covers)."""
+    want = {"corridor": ["wall", "floor"], "living": ["wall", "curtain", "shelf", "door", "door_frame"],
+            "clutter": ["box", "bag", "chair"], "two_people": ["person", "box"], "random": ["wall"]}
+    for room, (cap, truth) in room_truths.items():
+        assert truth.info["room"] == room
+        for seq, k, V in (("turntable", 0, truth.posed_vertices(truth.turntable_poses[0])),
+                          ("poses", 0, truth.pose_mesh(0)[0])):
+            lab = truth.label(seq, k)
+            for name in want[room]:
+                assert (lab == LABELS[name]).sum() > 300, (room, seq, name)
+            own = np.isfinite(_cast_depth(V, truth.faces, truth.intrinsics))
+            assert (lab[own] == LABELS["body"]).mean() > 0.85, (room, seq)
+    walls = [o for o in room_truths["corridor"][1].info["objects"] if o["name"] == "wall"]
+    assert len(walls) == 3 and 12 <= abs(walls[0]["yaw_deg"]) <= 30   # back wall turned
+    assert all(4 <= abs(w["angle_deg"]) <= 15 for w in walls[1:])       # side walls off-axis
+    lab = room_truths["living"][1].label("turntable", 0)
+    assert (lab[:, [0, -1]] == LABELS["curtain"]).any()                  # the curtain reaches a border
+
+
+def test_clutter_touches_the_feet_and_the_chair_is_near(room_truths):
+    """Box and bag 0.2-1 cm from the turning body's feet at the closest turn angle (never
+    inside), the chair within 10 cm; distances to each prop's bounding box."""
+    truth = room_truths["clutter"][1]
+    cam = truth.info["camera"]
+    R_cw = np.asarray(cam["camera_to_level"])
+    up = np.asarray(truth.info["up"])
+    axis = np.asarray(truth.info["turntable"]["axis_point"])
+    V = truth.rest_vertices
+    best = {}
+    for a in np.arange(0, 360, 2.0):
+        r = np.radians(a)
+        K = np.array([[0, -up[2], up[1]], [up[2], 0, -up[0]], [-up[1], up[0], 0]])
+        G = np.eye(3) + np.sin(r) * K + (1 - np.cos(r)) * K @ K
+        W = ((V - axis) @ G.T + axis) @ R_cw.T
+        for o in truth.info["objects"]:
+            if o["name"] in ("box", "bag", "chair"):
+                dist = box_distance(W, SimpleNamespace(info=o)).min()
+                best[o["name"]] = min(best.get(o["name"], 9.0), dist)
+    assert 0.0 < best["box"] < 0.012 and 0.0 < best["bag"] < 0.012, best
+    assert 0.0 < best["chair"] < 0.10, best
+
+
+def test_two_people_tracker_on_the_subject(room_truths):
+    cap, truth = room_truths["two_people"]
+    capture = cp.open_capture(cap)
+    other = [o for o in truth.info["objects"] if o["name"] == "person"][0]
+    other_centre = np.asarray(other["bounds_centre"]) @ np.asarray(truth.info["camera"]["camera_to_level"])
+    for frames, joints in ((capture.turntable[:1], truth.turntable_joints), (capture.poses, truth.pose_joints)):
+        for f in frames:
+            kin = capture.skeleton(f).joints
+            assert np.linalg.norm(kin - joints[f.index], axis=1).mean() < 0.09
+            assert np.linalg.norm(kin.mean(0) - other_centre) > 0.6
+    assert 0.85 <= other["distance_m"] <= 1.5
+
+
+@pytest.mark.parametrize("height, tilt, roll", [(1.9, 25.0, 4.0), (0.4, -8.0, 0.0)])
+def test_tilted_and_low_camera_floor_plane(tmp_path, height, tilt, roll):
+    """The truth floor plane is the rendered floor: a plane fitted to the floor-labelled
+    pixels of the clean depth is within 0.5 deg and 5 mm of it."""
+    cap, tr = synth.write_synthetic_capture(tmp_path / "c", seed=5, turntable_frames=1, pose_frames=1,
+                                            body=TEEN, camera_height=height, camera_tilt=tilt,
+                                            camera_roll=roll, noise=None)
+    truth = synth.read_truth(tr)
+    assert truth.info["camera"]["pitch_down_deg"] == tilt
+    intr = truth.intrinsics
+    clean = np.asarray(Image.open(tr / "poses" / "depth_clean_0000.png"), np.float64) * intr.depth_scale
+    lab = truth.label("poses", 0)
+    P = intr.back_project(np.where(lab == LABELS["floor"], clean, 0))
+    assert len(P) > 5000
+    c = P.mean(0)
+    n = np.linalg.svd(P - c, full_matrices=False)[2][2]
+    n = n if n @ truth.floor_plane[:3] > 0 else -n
+    assert np.degrees(np.arccos(np.clip(n @ truth.floor_plane[:3], -1, 1))) < 0.5
+    assert abs(c @ truth.floor_plane[:3] + truth.floor_plane[3]) < 0.005
+    assert abs(truth.floor_plane[3] - height) < 1e-9
+    # the whole body is in view in the pose frame
+    uv = intr.project(truth.pose_mesh(0)[0])
+    assert uv.min() >= 0 and uv[:, 0].max() < intr.width and uv[:, 1].max() < intr.height
+
+
+def _flat_wall(z, seed, sensor):
+    s = SENSORS[sensor]
+    V = np.array([[-9, -9, z], [9, -9, z], [9, 9, z], [-9, 9, z]], float)
+    depth, _ = Renderer(s.intrinsics).render([(V, np.array([[0, 2, 1], [0, 3, 2]]), 3)],
+                                              np.random.default_rng(seed), s.noise)
+    H, W = depth.shape
+    return depth[H // 2 - 40:H // 2 + 40, W // 2 - 40:W // 2 + 40], s
+
+
+def test_kinect_v1_noise_on_a_flat_wall_at_3m():
+    """Khoshelham & Elberink 2012: s.d. 1.4e-3..2.8e-3 z^2 (12.6-25 mm at 3 m); every value
+    on a level of the 1/8 px disparity quantisation (steps z^2 / (f b) / 8, ~2.9 cm)."""
+    patch, s = _flat_wall(3.0, 0, "kinect_v1")
+    z = patch[patch > 0]
+    assert z.size > 0.97 * patch.size
+    assert 1.4e-3 * 9 < z.std() < 2.8e-3 * 9
+    assert abs(z.std() - s.noise.axial_sigma(3.0, s.intrinsics.fx)) < 0.15 * z.std()
+    levels = s.noise.depth_levels(s.intrinsics.fx, 2.5, 3.5)
+    assert np.abs(z[:, None] - levels[None]).min(1).max() < 1e-6
+    assert 0.026 < np.diff(levels)[np.searchsorted(levels, 3.0)] < 0.031
+    assert 2 <= len(np.unique(np.round(z, 4))) <= 7                    # a 2-5 cm thick "plane"
+
+
+def test_azure_noise_on_a_flat_wall_at_2m():
+    """Tolgyessy et al. 2021: ~1-2 mm random error at 1-3 m."""
+    patch, s = _flat_wall(2.0, 1, "azure_nfov")
+    z = patch[patch > 0]
+    assert 0.0005 < z.std() < 0.002 and abs(np.median(z) - 2.0) < 0.002
+
+
+def test_kinect_v1_capture_has_its_intrinsics_quantisation_and_shadows(tmp_path):
+    """A Kinect v1 capture writes v1's intrinsics.json; its depth PNG values sit on the
+    disparity levels (to the 1 mm PNG rounding); the projector (+x of the camera) leaves
+    no-reading shadows on the left of the body, not on its right."""
+    cap, tr = synth.write_synthetic_capture(tmp_path / "v1", seed=2, turntable_frames=1,
+                                            pose_frames=1, body=TEEN, sensor="kinect_v1")
+    capture = cp.open_capture(cap)
+    assert capture.intrinsics == synth_scene.KINECT_V1
+    assert json.loads((cap / "intrinsics.json").read_text())["width"] == 640
+    truth = synth.read_truth(tr)
+    d = capture.depth(capture.turntable[0]).astype(np.float64)
+    assert d.shape == (480, 640)
+    nm = SENSORS["kinect_v1"].noise
+    levels = nm.depth_levels(525.0, 0.5, 5.0)
+    v = np.unique(d[d > 0])
+    assert np.abs(v[:, None] - levels[None]).min(1).max() <= 0.0005 + 1e-6
+    body = truth.label("turntable", 0) == LABELS["body"]
+    left = ndimage.binary_dilation(body, np.ones((1, 7)), origin=(0, 3)) & ~body
+    right = ndimage.binary_dilation(body, np.ones((1, 7)), origin=(0, -3)) & ~body
+    assert (d[left] == 0).mean() > 2 * (d[right] == 0).mean() + 0.05
+
+
+def test_new_options_deterministic_and_checked(tmp_path):
+    kw = dict(seed=4, turntable_frames=1, pose_frames=1, body=TEEN, room="random", sensor="kinect_v1")
+    a, _ = synth.write_synthetic_capture(tmp_path / "a", **kw)
+    b, _ = synth.write_synthetic_capture(tmp_path / "b", **kw)
+    for f in sorted(p.relative_to(a) for p in a.rglob("*") if p.is_file()):
+        assert (a / f).read_bytes() == (b / f).read_bytes(), f
+    with pytest.raises(DepthPoseError, match="room"):
+        synth.write_synthetic_capture(tmp_path / "c", room="attic")
+    with pytest.raises(DepthPoseError, match="library body"):
+        synth.write_synthetic_capture(tmp_path / "c", body=TEEN, height=1.7)
+    with pytest.raises(DepthPoseError, match="not found"):
+        synth.write_synthetic_capture(tmp_path / "c", body=tmp_path / "none.npz")
