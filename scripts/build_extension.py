@@ -1,8 +1,14 @@
 #!/usr/bin/env python3
 """Build the Depth Pose extension zips with its Python wheels bundled, one per platform.
 
-    .venv/bin/python scripts/build_extension.py                       # all platforms
+    .venv/bin/python scripts/build_extension.py                       # all platforms, both Pythons
     .venv/bin/python scripts/build_extension.py --platforms linux-x64 # just one
+    .venv/bin/python scripts/build_extension.py --pythons 3.13 --blender-ext PATH/blender_ext.py
+
+Blender 4.2-5.0 run Python 3.11, Blender 5.1 and later Python 3.13: one set of zips per
+Python, each carrying only its own wheels and declaring the Blender versions it serves
+(``blender_version_min``/``blender_version_max`` in its manifest), written to
+``dist/py311/`` and ``dist/py313/`` (Blender names the zips ``depth_pose-VERSION-PLATFORM.zip``).
 
 1. ``pip download --only-binary=:all: --no-deps`` the exact, unmodified PyPI wheels the
    add-on needs beyond Blender's own numpy (never numpy) into ``wheels/`` (a cache:
@@ -32,10 +38,29 @@ import subprocess
 import sys
 import tomllib
 from pathlib import Path
+from typing import NamedTuple
 
 ROOT = Path(__file__).resolve().parents[1]
-PYTHON_VERSION = "3.11"  # Blender 4.2 - 5.0
-ABI = "cp311"
+
+
+class PythonTarget(NamedTuple):
+    """A Python that some Blender versions run: its wheels' ABI tag and the Blender
+    versions (min inclusive, max exclusive, as the manifest's fields) it serves."""
+
+    version: str
+    abi: str
+    blender_min: str
+    blender_max: str | None
+
+    @property
+    def folder(self) -> str:
+        return "py" + self.version.replace(".", "")
+
+
+PYTHONS = {
+    "3.11": PythonTarget("3.11", "cp311", "4.2.0", "5.1.0"),   # Blender 4.2 - 5.0
+    "3.13": PythonTarget("3.13", "cp313", "5.1.0", None),      # Blender 5.1 and later
+}
 
 #: Pure-Python wheels (one file serves every platform).
 PURE = [
@@ -91,25 +116,35 @@ def wheel_matches(wheel: Path, platform: str) -> bool:
                for t in tag.split("."))
 
 
-def find_wheel(wheels_dir: Path, requirement: str, platform: str) -> Path | None:
+def _cp(tag: str) -> int:
+    """'cp39' -> 39, 'cp311' -> 311: CPython tags compared as numbers."""
+    digits = "".join(c for c in tag.split(".")[0] if c.isdigit())
+    return int(digits[:1] + digits[1:].zfill(2)) if digits else 0
+
+
+def find_wheel(wheels_dir: Path, requirement: str, platform: str,
+               python: PythonTarget) -> Path | None:
     version = requirement.split("==")[1]
     want = _dist_name(requirement)
     for wheel in sorted(wheels_dir.glob("*.whl")):
         parts = wheel.stem.split("-")
         if _dist_name(parts[0]) == want and parts[1] == version and wheel_matches(wheel, platform) \
-                and (parts[-2] in (ABI, "abi3", "none")):
+                and (parts[-2] in (python.abi, "none") or (parts[-2] == "abi3"
+                                                           and _cp(parts[-3]) <= _cp(python.abi))):
             return wheel
     return None
 
 
-def download(wheels_dir: Path, platform: str) -> list[Path] | None:
-    """The platform's wheels (downloading the missing ones), or None if PyPI lacks one."""
+def download(wheels_dir: Path, platform: str, python: PythonTarget) -> list[Path] | None:
+    """The platform's wheels for one Python (downloading the missing ones), or None if
+    PyPI lacks one."""
     wheels_dir.mkdir(parents=True, exist_ok=True)
-    missing = [r for r in requirements(platform) if find_wheel(wheels_dir, r, platform) is None]
+    missing = [r for r in requirements(platform)
+               if find_wheel(wheels_dir, r, platform, python) is None]
     if missing:
         cmd = [sys.executable, "-m", "pip", "download", "--only-binary=:all:", "--no-deps",
-               "--python-version", PYTHON_VERSION, "--implementation", "cp",
-               "--abi", ABI, "--abi", "abi3", "--abi", "none", "--dest", str(wheels_dir),
+               "--python-version", python.version, "--implementation", "cp",
+               "--abi", python.abi, "--abi", "abi3", "--abi", "none", "--dest", str(wheels_dir),
                "--disable-pip-version-check", "--quiet"]
         for tag in PIP_PLATFORMS[platform]:
             cmd += ["--platform", tag]
@@ -117,10 +152,10 @@ def download(wheels_dir: Path, platform: str) -> list[Path] | None:
             result = subprocess.run(cmd + [requirement], capture_output=True, text=True)
             if result.returncode != 0:
                 last = (result.stderr.strip().splitlines() or ["?"])[-1]
-                print(f"  {platform}: PyPI serves no {requirement} wheel ({last}); "
-                      f"leaving {platform} out", file=sys.stderr)
+                print(f"  {platform}, Python {python.version}: PyPI serves no {requirement} "
+                      f"wheel ({last}); leaving it out", file=sys.stderr)
                 return None
-    found = [find_wheel(wheels_dir, r, platform) for r in requirements(platform)]
+    found = [find_wheel(wheels_dir, r, platform, python) for r in requirements(platform)]
     if any(f is None for f in found):
         return None
     assert not any(_dist_name(w.name) in NEVER for w in found)
@@ -148,9 +183,12 @@ def _toml_list(key: str, values: list[str]) -> str:
     return f"{key} = [\n{body}]\n"
 
 
-def write_manifest_lists(manifest: Path, platforms: list[str], wheels: list[str]) -> None:
-    """Set the top-level ``platforms`` and ``wheels`` arrays of a manifest, keeping every
-    other line (and comment) as it is; checked by parsing the result with tomllib."""
+def write_manifest_lists(manifest: Path, platforms: list[str], wheels: list[str],
+                         scalars: dict[str, str] | None = None) -> None:
+    """Set the top-level ``platforms`` and ``wheels`` arrays of a manifest (and the
+    top-level string fields ``scalars``, e.g. blender_version_max), keeping every other
+    line (and comment) as it is; checked by parsing the result with tomllib."""
+    scalars = scalars or {}
     lines = manifest.read_text(encoding="utf-8").splitlines(keepends=True)
     out, i, first_table = [], 0, None
     while i < len(lines):
@@ -158,6 +196,10 @@ def write_manifest_lists(manifest: Path, platforms: list[str], wheels: list[str]
         stripped = line.strip()
         if first_table is None and stripped.startswith("["):
             first_table = len(out)
+        if first_table is None and "=" in stripped \
+                and stripped.split("=")[0].strip() in scalars:
+            i += 1                                        # replaced below
+            continue
         if first_table is None and stripped.split("=")[0].strip() in ("platforms", "wheels") \
                 and "=" in stripped:
             # drop the old array, single- or multi-line
@@ -171,19 +213,25 @@ def write_manifest_lists(manifest: Path, platforms: list[str], wheels: list[str]
         i += 1
     if first_table is None:
         first_table = len(out)
-    block = [_toml_list("platforms", platforms), _toml_list("wheels", wheels), "\n"]
+    block = [f"{key} = {json.dumps(value)}\n" for key, value in scalars.items()]
+    block += [_toml_list("platforms", platforms), _toml_list("wheels", wheels), "\n"]
     out[first_table:first_table] = block
     text = "".join(out)
     data = tomllib.loads(text)
-    if data.get("platforms") != platforms or data.get("wheels") != wheels:
+    if data.get("platforms") != platforms or data.get("wheels") != wheels \
+            or any(data.get(k) != v for k, v in scalars.items()):
         raise RuntimeError("manifest rewrite did not produce the expected lists")
     manifest.write_text(text, encoding="utf-8")
 
 
-def blender_ext_command(blender: str | None) -> list[str]:
-    """How to run Blender's extension CLI: a Blender binary, or the bpy wheel's script."""
+def blender_ext_command(blender: str | None, blender_ext: str | None = None) -> list[str]:
+    """How to run Blender's extension CLI: a Blender binary, a given ``blender_ext.py``
+    (pure Python: e.g. taken from a newer bpy wheel this Python cannot import), or the
+    bpy wheel's own script."""
     if blender:
         return [blender, "--factory-startup", "-c", "extension"]
+    if blender_ext:
+        return [sys.executable, str(Path(blender_ext).resolve())]
     spec = importlib.util.find_spec("bpy")
     if spec is None or spec.origin is None:
         raise SystemExit("no bpy module in this Python: pass --blender /path/to/blender")
@@ -200,36 +248,49 @@ def _valid_tags(cmd: list[str]) -> list[str]:
     return [f"--valid-tags={tags}"] if tags.exists() else []
 
 
-def build(platforms: list[str], wheels_dir: Path, out_dir: Path, blender: str | None) -> list[Path]:
+def build(platforms: list[str], wheels_dir: Path, out_dir: Path, blender: str | None,
+          python: PythonTarget = PYTHONS["3.11"], blender_ext: str | None = None) -> list[Path]:
+    """The zips for one Python, one per platform, in ``out_dir/<python.folder>/``."""
     per_platform: dict[str, list[Path]] = {}
     for platform in platforms:
-        print(f"wheels for {platform} ...", flush=True)
-        found = download(wheels_dir, platform)
+        print(f"wheels for {platform}, Python {python.version} ...", flush=True)
+        found = download(wheels_dir, platform, python)
         if found is not None:
             per_platform[platform] = found
     if not per_platform:
-        raise SystemExit("no platform has all its wheels")
+        raise SystemExit(f"no platform has all its wheels for Python {python.version}")
+    out_dir = out_dir / python.folder
+    out_dir.mkdir(parents=True, exist_ok=True)
     stage = out_dir / "stage"
     stage_sources(stage)
     names = sorted({w.name for ws in per_platform.values() for w in ws})
     for name in names:
         _link_or_copy(wheels_dir / name, stage / "wheels" / name)
     kept = [p for p in platforms if p in per_platform]
-    write_manifest_lists(stage / "blender_manifest.toml", kept, [f"./wheels/{n}" for n in names])
+    scalars = {"blender_version_min": python.blender_min}
+    if python.blender_max:
+        scalars["blender_version_max"] = python.blender_max
+    write_manifest_lists(stage / "blender_manifest.toml", kept, [f"./wheels/{n}" for n in names],
+                         scalars)
 
     manifest = tomllib.loads((stage / "blender_manifest.toml").read_text(encoding="utf-8"))
     stem = f"{manifest['id']}-{manifest['version']}"
     for old in out_dir.glob(f"{stem}*.zip"):
         old.unlink()
-    cmd = blender_ext_command(blender)
+    cmd = blender_ext_command(blender, blender_ext)
     result = subprocess.run(cmd + ["build", "--source-dir", str(stage), "--output-dir",
                                    str(out_dir), "--split-platforms"] + _valid_tags(cmd),
                             capture_output=True, text=True)
     if result.returncode != 0:
         raise SystemExit(f"extension build failed:\n{result.stdout}{result.stderr}")
+    shutil.rmtree(stage)
     zips = sorted(out_dir.glob(f"{stem}-*.zip"))
     for z in zips:
-        print(f"{z}  {z.stat().st_size / 1e6:.1f} MB")
+        check = subprocess.run(cmd + ["validate", str(z)], capture_output=True, text=True)
+        if check.returncode != 0:
+            raise SystemExit(f"{z}: Blender's validate refuses it:\n{check.stdout}{check.stderr}")
+        print(f"{z}  {z.stat().st_size / 1e6:.1f} MB  (Python {python.version}: Blender "
+              f"{python.blender_min} to {'latest' if not python.blender_max else 'before ' + python.blender_max})")
     return zips
 
 
@@ -240,13 +301,24 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--wheels-dir", type=Path, default=ROOT / "wheels",
                         help="wheel cache (default: wheels/ in the repository)")
     parser.add_argument("--out", type=Path, default=ROOT / "dist", help="output folder")
+    parser.add_argument("--pythons", default=",".join(PYTHONS),
+                        help="comma-separated Python versions to build for (default: "
+                             "%(default)s: 3.11 for Blender 4.2-5.0, 3.13 for 5.1+)")
     parser.add_argument("--blender", help="Blender binary (default: the bpy wheel's blender_ext.py)")
+    parser.add_argument("--blender-ext", metavar="PATH",
+                        help="a blender_ext.py to build and validate with (e.g. from the bpy "
+                             "5.2 wheel), instead of the installed bpy's")
     args = parser.parse_args(argv)
+    pythons = [p.strip() for p in args.pythons.split(",") if p.strip()]
+    if any(p not in PYTHONS for p in pythons):
+        parser.error(f"unknown Python(s) in {pythons}; known: {', '.join(PYTHONS)}")
     platforms = [p.strip() for p in args.platforms.split(",") if p.strip()]
     unknown = [p for p in platforms if p not in OPEN3D]
     if unknown:
         parser.error(f"unknown platform(s) {unknown}; known: {', '.join(OPEN3D)}")
-    build(platforms, args.wheels_dir.resolve(), args.out.resolve(), args.blender)
+    for version in pythons:
+        build(platforms, args.wheels_dir.resolve(), args.out.resolve(), args.blender,
+              PYTHONS[version], args.blender_ext)
     return 0
 
 

@@ -96,10 +96,10 @@ def test_linux_zip_with_wheels_installs_and_imports(tmp_path):
     if not sys.platform.startswith("linux"):
         pytest.skip("installs the linux-x64 zip")
     out = tmp_path / "dist"
-    proc = subprocess.run([sys.executable, str(SCRIPT), "--platforms", "linux-x64",
+    proc = subprocess.run([sys.executable, str(SCRIPT), "--platforms", "linux-x64", "--pythons", "3.11,3.13",
                            "--out", str(out)], capture_output=True, text=True, timeout=1200)
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
-    zips = sorted(out.glob("depth_pose-*-linux_x64.zip"))
+    zips = sorted((out / "py311").glob("depth_pose-*-linux_x64.zip"))
     assert len(zips) == 1, proc.stdout
     names = zipfile.ZipFile(zips[0]).namelist()
     wheels = [n for n in names if n.startswith("wheels/")]
