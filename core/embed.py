@@ -250,6 +250,15 @@ def _trace_limb(m: "_Mesh", tip: np.ndarray, toward: np.ndarray,
 # Body frame
 
 
+def _unit(d, name: str) -> np.ndarray:
+    d = np.asarray(d, dtype=np.float64).reshape(3)
+    n = np.linalg.norm(d)
+    if not np.isfinite(n) or n < 1e-9:
+        raise DepthPoseError(f"the {name} direction {d.tolist()} is not a direction; pass a "
+                             "non-zero vector such as +z or -y")
+    return d / n
+
+
 @dataclass(frozen=True)
 class BodyFrame:
     """Rigid map from the mesh's frame to the body frame: ``p_body = (p - origin) @ axes.T``.
@@ -290,13 +299,17 @@ def _tracker_axes(tracker: np.ndarray | None) -> tuple[np.ndarray | None, np.nda
 
 
 def body_frame(vertices: np.ndarray, faces: np.ndarray, tracker: np.ndarray | None = None,
-               camera_up: np.ndarray = np.array([0.0, -1.0, 0.0])) -> tuple[BodyFrame, list[str]]:
+               camera_up: np.ndarray = np.array([0.0, -1.0, 0.0]),
+               up: np.ndarray | None = None,
+               front: np.ndarray | None = None) -> tuple[BodyFrame, list[str]]:
     """The subject's body frame from the mesh (standing, arms away from the body).
 
     Up is the mesh's principal axis and left-right its second one (the shoulders and
     arms); the signs come from the tracker (median over several joint pairs, so one bad
     limb cannot flip them) or, without one, from ``camera_up`` (OpenCV: -y) and the feet,
-    whose toes point forward. vertices (V, 3) m. Returns the frame and notes.
+    whose toes point forward. ``up`` / ``front`` (3,) unit vectors in the mesh's frame
+    (the subject's head direction; the direction the subject faces), when given,
+    replace the inference. vertices (V, 3) m. Returns the frame and notes.
     """
     v = np.asarray(vertices, dtype=np.float64)
     notes = []
@@ -307,30 +320,46 @@ def body_frame(vertices: np.ndarray, faces: np.ndarray, tracker: np.ndarray | No
     mid = tri.mean(axis=1)
     centre = (mid * area[:, None]).sum(0) / area.sum()
     _, _, vt = np.linalg.svd((mid - centre) * np.sqrt(area)[:, None], full_matrices=False)
-    up, lateral = vt[0], vt[1]
     t_up, t_left = _tracker_axes(tracker)
-    ref_up = t_up if t_up is not None else camera_up
-    if up @ ref_up < 0:
-        up = -up
-    lateral = lateral - up * (lateral @ up)
-    lateral /= np.linalg.norm(lateral)
-    forward = np.cross(lateral, up)                       # if lateral is the subject's left
-    # the feet decide which way is forward: toes are ahead of the shins
-    h = v @ up
-    lo, height = h.min(), np.ptp(h)
-    foot = v[h < lo + 0.03 * height]
-    shin = v[(h > lo + 0.08 * height) & (h < lo + 0.12 * height)]
-    feet_say = np.sign((foot.mean(0) - shin.mean(0)) @ forward)
-    if t_left is not None:
-        tracker_says = np.sign(t_left @ lateral)
-        if tracker_says != feet_say:
-            notes.append("the tracker's left/right disagrees with the feet's direction; "
-                         "trusting the feet (is the tracker skeleton mirrored?)")
-    if feet_say < 0:
-        lateral, forward = -lateral, -forward
+    given_up = up is not None
+    if given_up:
+        up = _unit(up, "up")
+    else:
+        up = vt[0]
+        ref_up = t_up if t_up is not None else camera_up
+        if up @ ref_up < 0:
+            up = -up
+    if front is not None:
+        forward = _unit(front, "front")
+        forward = forward - up * (forward @ up)
+        if np.linalg.norm(forward) < 0.5:
+            raise DepthPoseError("the given front direction is (nearly) parallel to up; "
+                                 "pass the direction the subject faces, across up")
+        forward /= np.linalg.norm(forward)
+        lateral = np.cross(up, forward)
+    else:
+        # second principal axis across up (the first one, unless up was given along it)
+        lateral = vt[1] if not given_up or abs(vt[0] @ up) > 0.7 else vt[0]
+        lateral = lateral - up * (lateral @ up)
+        lateral /= np.linalg.norm(lateral)
+        forward = np.cross(lateral, up)                   # if lateral is the subject's left
+        # the feet decide which way is forward: toes are ahead of the shins
+        h = v @ up
+        lo, height = h.min(), np.ptp(h)
+        foot = v[h < lo + 0.03 * height]
+        shin = v[(h > lo + 0.08 * height) & (h < lo + 0.12 * height)]
+        feet_say = np.sign((foot.mean(0) - shin.mean(0)) @ forward)
+        if t_left is not None:
+            tracker_says = np.sign(t_left @ lateral)
+            if tracker_says != feet_say:
+                notes.append("the tracker's left/right disagrees with the feet's direction; "
+                             "trusting the feet (is the tracker skeleton mirrored?)")
+        if feet_say < 0:
+            lateral, forward = -lateral, -forward
     axes = np.stack((lateral, up, forward))
     frame = BodyFrame(axes, centre)
     q = frame.to_body(v)
+    height = np.ptp(q[:, 1])
     # origin: sole plane, below the trunk's centre (centroid of the slice at 0.6 height)
     y0 = q[:, 1].min()
     trunk = [c for c in cross_sections(q, faces, np.array([0.0, y0 + 0.6 * height, 0.0]),
@@ -345,24 +374,76 @@ def body_frame(vertices: np.ndarray, faces: np.ndarray, tracker: np.ndarray | No
 
 # ----------------------------------------------------------------------------------
 # Embedding
+#
+# Two steps. _measure() reads topology-free landmarks and profiles off the mesh in the
+# body frame (horizontal cross-sections of legs and trunk, the midline's back and front,
+# the crotch, the neck, the head's extent, the feet's outline, each arm's cross-section
+# trace and where its axis leaves the shoulder). _place() puts every joint relative to
+# those landmarks with a few normalised coefficients (a fraction of a segment, of the
+# local depth or width, of a limb's radius). The coefficients were fitted by least
+# squares over real anatomy (see CALIBRATION); fit_calibration() refits them.
 
-#: Drillis-Contini (1966) segment lengths as fractions of body height, and ratios the
-#: mesh cannot give. Used as fallbacks or blended with the geometric cues (see below).
+#: Drillis-Contini (1966) segment lengths as fractions of body height, used only when
+#: the mesh cannot be read (the arm fallback from the tracker, the start of a refit).
 ANKLE_HEIGHT = 0.039          # sole to ankle joint centre
 UPPER_ARM = 0.186             # shoulder to elbow
 FOREARM = 0.146               # elbow to wrist
 HAND = 0.108                  # wrist to finger tip
-#: Ratios measured on the synthetic bodies, which follow Drillis-Contini proportions;
-#: each is used only together with, or as a fallback for, a geometric cue.
-SHOULDER_DEPTH = 2.1          # shoulder centre: this many upper-arm radii inside the
-                              # point where the upper arm's axis leaves the deltoid
-KNEE_FRACTION = 0.54          # fallback: knee along hip -> ankle
-BALL_FRACTION = 0.16          # ball of the foot: this fraction of foot length behind the toe tip
-BALL_HEIGHT = 0.013           # ball of the foot above the sole, fraction of height
-SHOULDER_CENTER_ABOVE = 0.020  # ShoulderCenter above the shoulder joints, fraction of height
-HIP_CENTER_ABOVE = 0.015      # HipCenter above the hip joints, fraction of height
-SPINE_DEPTH = 0.33            # Spine: fraction of trunk depth in front of the back
-HIP_ABOVE_CROTCH = 0.058      # fallback: hip joints above the crotch, fraction of height
+
+#: Heights (fractions of H) of the cuts that read the feet: the foot's outline at the
+#: height of the metatarsal heads (~2 cm for a 1.75 m adult), and the shank's axis band.
+BALL_HEIGHT = 0.013
+SHANK_BAND = (0.06, 0.13)
+
+#: Reference stature (m) for the allometric terms (about the adult mean of Drillis-Contini).
+REF_HEIGHT = 1.75
+
+#: The placement coefficients, fitted by least squares (scipy least_squares, plain
+#: then soft-L1 with a 10 mm scale, all 18 joints x 3 axes in the body frame) over the
+#: standard-pose meshes of the six calibration bodies of the body library
+#: (dev_f_curvy, dev_f_petite, dev_f_tall_thin, dev_m_lanky, dev_m_short_heavy,
+#: dev_m_tall_athletic; joint centres from anny's skeleton, /work/shared/bodies/README.md),
+#: with dev_teen and dev_m_elder held out. Refit: bench/bench_embed.py --calibrate.
+#: Fit of 2026-12-15 (see the bench's output for the held-out and leave-one-out errors).
+#: Names: *_Y heights, *_Z depths (0 at the back, 1 at the front of the local loop),
+#: *_X widths (fraction of the half-width), *_T positions along the arm (fraction of the
+#: arm's length from the finger tip to where its axis leaves the shoulder), SH_* in
+#: upper-arm radii.
+CALIBRATION = {
+    "ANKLE_Y": 0.0447,     # ankle above the sole, fraction of H (D-C: 0.039)
+    "ANKLE_FWD": -0.0040,  # ankle ahead of the shank axis, fraction of foot length
+    "FOOT_Y": 0.0163,      # metatarsal heads above the sole, fraction of H
+    "FOOT_ALONG": 0.7742,  # metatarsal heads from the heel, fraction of foot length
+    "FOOT_MED": -0.0106,   # ... toward the midline of the foot's outline, fraction of width
+    "HIP_Y": 0.1466,       # hip joints' height: this fraction of H ...
+    "HIP_C": 0.8002,       # ... plus this fraction of the crotch's height
+    "HIP_X": 0.6143,       # hip joints from the pelvis centre, fraction of its half-width
+    "HIP_Z": 0.4429,       # hip joints in the pelvis loop's depth
+    "KNEE_Y": 0.5860,      # knee along ankle -> crotch height, for a REF_HEIGHT body
+    "KNEE_YH": -0.4063,    # ... change per unit of H / REF_HEIGHT - 1 (allometry: in the
+                           # library, short bodies have relatively short thighs)
+    "KNEE_DZ": 0.0556,     # knee ahead of the leg's centroid, leg radii
+    "HC_Y": 0.2309,        # HipCenter's height: this fraction of H ...
+    "HC_C": 0.6393,        # ... plus this fraction of the crotch's height
+    "HC_Z": 0.4698,        # HipCenter in the pelvis loop's depth
+    "SC_Y": 0.6372,        # ShoulderCenter's height: this fraction of H ...
+    "SC_C": 0.4520,        # ... plus this fraction of the crotch's height
+    "SC_Z": 0.3606,        # ShoulderCenter in the midline's depth there
+    "SP_Y": 0.4793,        # Spine's height: this fraction of H ...
+    "SP_C": 0.4001,        # ... plus this fraction of the crotch's height
+    "SP_Z": 0.2294,        # Spine in the midline's depth there
+    "HEAD_Y": 0.0687,      # Head below the head top, fraction of H
+    "HEAD_Z": 0.5065,      # Head in the head's depth
+    "WR_T": 0.5779,        # wrist from the finger tip: fraction of the arm's length
+    "WR_TH": -0.1553,      # ... plus this fraction of H
+    "EL_TN": 0.3091,       # elbow from the finger tip: this many times the narrowest
+                           # loop's distance (the wrist's narrowing) ...
+    "EL_TE": 0.5635,       # ... plus this fraction of the arm's trace (tip -> armpit)
+    "SH_TE": 0.7829,       # shoulder from the finger tip: this fraction of the trace ...
+    "SH_TH": 0.1104,       # ... plus this fraction of H, along the upper arm's axis
+    "SH_UP": -0.1920,      # shoulder above the axis (across it, toward up), upper-arm radii
+    "SH_FWD": 0.3982,      # shoulder ahead of the axis, upper-arm radii
+}
 
 
 @dataclass(frozen=True)
@@ -382,32 +463,53 @@ def _horizontal(m, y):
     return m.cut(np.array([0.0, y, 0.0]), np.array([0.0, 1.0, 0.0]))
 
 
-def _bulge(t: np.ndarray, r: np.ndarray, lo: float, hi: float) -> float | None:
-    """Parameter of a joint's bulge: the widest point between the narrowest points on
-    either side, within [lo, hi] (the condyles of a knee or elbow are wider than the
-    shaft above and below). t, r (N,) sorted by t. None if there is no clear bulge."""
-    k = np.nonzero((t >= lo) & (t <= hi))[0]
-    if len(k) < 7:
-        return None
-    rs = np.convolve(np.pad(r[k], 1, mode="edge"), np.ones(3) / 3, mode="valid")
-    inner = slice(2, len(k) - 2)
-    top = 2 + int(np.argmax(rs[inner]))
-    left, right = int(np.argmin(rs[:top])), top + int(np.argmin(rs[top:]))
-    if rs[top] - max(rs[left], rs[right]) < 0.001 or left == top or right == top:
-        return None
-    return float(0.5 * t[k[top]] + 0.25 * (t[k[left]] + t[k[right]]))
+@dataclass
+class _Measures:
+    """What _measure reads off a body (body frame, metres).
+
+    H height; crotch height; ys (N,) heights of the horizontal cuts; trunk (N, 7): per
+    cut the loop around the midline: area, centroid x, z, x min, x max, z min, z max
+    (NaN where none); mid (N, 2): back and front z of that loop on the midline (|x| <
+    1 cm); legs {+1/-1: (K, 4) y, radius, centroid x, z} (left +1, right -1); neck_y;
+    head_z (2,) back and front of the head above the chin; shank {s: (centre, dir)};
+    foot {s: (heel (2,) xz, axis (2,), length, width)}; arm {s: dict or None}.
+    """
+
+    H: float
+    crotch: float
+    ys: np.ndarray
+    trunk: np.ndarray
+    mid: np.ndarray
+    legs: dict
+    neck_y: float
+    head_z: np.ndarray
+    shank: dict
+    foot: dict
+    arm: dict
+    tracker_arm: dict
 
 
-def _interp_centroid(tr: _Trace, t: float) -> np.ndarray:
-    return np.array([np.interp(t, tr.t, tr.centroids[:, i]) for i in range(3)])
+def _loop_row(c: Contour | None, band: float) -> list[float]:
+    if c is None:
+        return [np.nan] * 9
+    p = c.points
+    near = p[np.abs(p[:, 0]) < band]
+    back, front = (near[:, 2].min(), near[:, 2].max()) if len(near) else (np.nan, np.nan)
+    return [c.area, c.centroid[0], c.centroid[2], p[:, 0].min(), p[:, 0].max(),
+            p[:, 2].min(), p[:, 2].max(), back, front]
 
 
-def _legs(m, H, notes, report):
-    """Hip, knee, ankle and foot of both legs in the body frame. Returns dict name -> (3,)."""
-    ys = np.arange(0.05, 0.47, 0.005) * H
+def _measure(m: "_Mesh", H: float, notes: list, report: dict,
+             tracker: np.ndarray | None) -> _Measures:
+    """Landmarks and profiles of the body in the body frame (see _Measures)."""
+    ys = np.arange(0.02, 0.995, 0.005) * H
+    cuts = [_horizontal(m, y) for y in ys]
+    # legs: below the crotch, the loop on each side nearest the midline
     prof = {+1: [], -1: []}
-    for y in ys:
-        cs = [c for c in _horizontal(m, y) if c.area > 2e-4]
+    for y, cs in zip(ys, cuts):
+        if y > 0.5 * H:
+            break
+        cs = [c for c in cs if c.area > 2e-4]
         for s in (+1, -1):
             mine = [c for c in cs if s * c.centroid[0] > 0]
             if not mine:
@@ -415,79 +517,64 @@ def _legs(m, H, notes, report):
             c = min(mine, key=lambda c: abs(c.centroid[0]))
             if c.points[:, 0].min() < 0 < c.points[:, 0].max():   # legs merged
                 continue
-            prof[s].append((y, c.radius, *c.centroid))
-    out = {}
-    prof = {s: np.array(p).reshape(-1, 5) for s, p in prof.items()}
+            prof[s].append((y, c.radius, c.centroid[0], c.centroid[2]))
+    prof = {s: np.array(p).reshape(-1, 4) for s, p in prof.items()}
     if min(len(prof[1]), len(prof[-1])) < 20:
         raise DepthPoseError("could not find two separate legs in the body mesh; the rig "
                              "needs the standard pose (standing, feet apart)")
     # crotch: the first surface above the knees on the midline between the legs
-    zmid = 0.5 * (np.median(prof[1][:, 4]) + np.median(prof[-1][:, 4]))
+    zmid = 0.5 * (np.median(prof[1][:, 3]) + np.median(prof[-1][:, 3]))
     hits = m.hits(np.array([0.0, 0.0, zmid]), np.array([0.0, 1.0, 0.0]))
     hits = hits[hits > 0.35 * H]
     sep_top = min(prof[1][:, 0].max(), prof[-1][:, 0].max())
     crotch = float(hits[0]) if len(hits) else sep_top
+    if not len(hits):
+        notes.append("no surface found between the legs; crotch at the legs' merging")
     report["crotch_height_m"] = crotch
-    # hip height: the widest point of the hips (greater trochanters, at the level of the
-    # femoral heads), between the crotch and the waist
-    yh = np.arange(crotch, crotch + 0.12 * H, 0.004 * H)
-    width = []
-    for y in yh:   # the pelvis loop only: hands hanging beside the hips are not hips
-        c = _nearest_contour(_horizontal(m, y), np.array([0.0, y, zmid]), 0.2 * H)
-        width.append(0.0 if c is None else np.ptp(c.points[:, 0]))
-    width = np.convolve(np.pad(width, 1, mode="edge"), np.ones(3) / 3, mode="valid")
-    k = int(np.argmax(width))
-    hip_y = float(yh[k])
-    if 0 < k < len(yh) - 1:                                   # parabolic refinement
-        a, b, c = width[k - 1], width[k], width[k + 1]
-        den = a - 2 * b + c
-        if den < 0:
-            hip_y += 0.5 * (a - c) / den * (yh[1] - yh[0])
-    report["HipLeft"] = report["HipRight"] = "thigh axis at the widest point of the hips"
-    if not crotch + 0.03 * H <= hip_y <= crotch + 0.09 * H:   # hands at the hips, say
-        hip_y = crotch + HIP_ABOVE_CROTCH * H
-        report["HipLeft"] = report["HipRight"] = "thigh axis, a ratio above the crotch"
-        notes.append("the hips' widest point is implausible (hands touching the hips?); "
-                     "hip joints placed by ratio above the crotch")
-    knee_t = {}
+    # trunk: above the crotch, the loop spanning the midline (else the nearest to it)
+    rows = []
+    for y, cs in zip(ys, cuts):
+        span = [c for c in cs if c.points[:, 0].min() < 0 < c.points[:, 0].max()]
+        if span:
+            c = min(span, key=lambda c: abs(c.centroid[0]) + abs(c.centroid[2] - zmid))
+        else:
+            c = _nearest_contour(cs, np.array([0.0, y, zmid]), 0.1 * H) if y > crotch else None
+        rows.append(_loop_row(c if y > crotch else None, 0.006 * H))
+    rows = np.array(rows)
+    trunk, mid = rows[:, :7], rows[:, 7:9]
+    # neck: the thinnest trunk loop between the shoulders and the head
+    band = np.nonzero((ys > 0.80 * H) & (ys < 0.93 * H) & np.isfinite(trunk[:, 0]))[0]
+    if not len(band):
+        raise DepthPoseError("could not find the neck in the body mesh; is the head whole?")
+    neck_y = float(ys[band[np.argmin(trunk[band, 0])]])
+    head = m.v[(m.v[:, 1] > neck_y + 0.35 * (H - neck_y)) & (np.abs(m.v[:, 0]) < 0.1 * H)]
+    head_z = np.array([head[:, 2].min(), head[:, 2].max()])
+    shank, foot = {}, {}
     for s in (+1, -1):
         p = prof[s]
-        kt = _bulge(p[:, 0], p[:, 1], 0.19 * H, 0.34 * H)
-        knee_t[s] = kt
-    if knee_t[1] is not None and knee_t[-1] is not None:
-        knee_y = 0.5 * (knee_t[1] + knee_t[-1])
-        report["KneeLeft"] = report["KneeRight"] = "knee bulge in the leg's width profile"
-    else:
-        knee_y = None
-        notes.append("no clear knee in the legs' width profile; knee placed by ratio")
-    ankle_y = ANKLE_HEIGHT * H
+        sel = (p[:, 0] > SHANK_BAND[0] * H) & (p[:, 0] < SHANK_BAND[1] * H)
+        cen = np.column_stack((p[:, 2], p[:, 0], p[:, 3]))
+        shank[s] = _fit_line(cen[sel])
+        foot[s] = _foot_outline(m, H, _line_at(*shank[s], 1, ANKLE_HEIGHT * H))
+    arm, tracker_arm = {}, {}
     for s, side in ((+1, "Left"), (-1, "Right")):
-        p = prof[s]
-        y, cen = p[:, 0], p[:, 2:5]
-        shank = (y > 0.06 * H) & (y < 0.13 * H)
-        c, d = _fit_line(cen[shank])
-        ankle = _line_at(c, d, 1, ankle_y)
-        if knee_y is None:
-            ky = ankle_y + KNEE_FRACTION * (hip_y - ankle_y)  # refined below with the hip
-        else:
-            ky = knee_y
-        top = min(crotch - 0.015 * H, y.max())
-        thigh = (y > ky + 0.05 * H) & (y < top)
-        c, d = _fit_line(cen[thigh])
-        hip = _line_at(c, d, 1, hip_y)
-        if knee_y is None:
-            ky = ankle_y + (1 - KNEE_FRACTION) * (hip_y - ankle_y)
-        knee = np.array([np.interp(ky, y, cen[:, i]) for i in range(3)])
-        out["Hip" + side], out["Knee" + side], out["Ankle" + side] = hip, knee, ankle
-        out["Foot" + side] = _foot(m, H, ankle)
-        report["Ankle" + side] = "shank axis at ankle height (0.039 H)"
-        report["Foot" + side] = "foot axis, 16% of foot length behind the toe tip"
-    return out
+        arm[s] = _arm_trace(m, H, s)
+        if arm[s] is None:
+            fallback = _arm_from_tracker(m, H, tracker, side)
+            if fallback is None:
+                raise DepthPoseError(
+                    f"could not follow the {side.lower()} arm in the body mesh; the rig "
+                    "needs the arms away from the body (A- or T-pose), or a tracker skeleton")
+            tracker_arm[s] = fallback
+            notes.append(f"the {side.lower()} arm could not be followed in the mesh; "
+                         "its joints come from the tracker (check them)")
+    return _Measures(H, crotch, ys, trunk, mid, prof, neck_y, head_z, shank, foot, arm,
+                     tracker_arm)
 
 
-def _foot(m, H, ankle):
-    """Ball of the foot: on the foot's long axis, BALL_FRACTION of its length behind the
-    toe tip, at the centre of the foot's cross-section there."""
+def _foot_outline(m, H, ankle):
+    """The foot's outline at the metatarsal heads' height, in the floor plane: heel (2,)
+    xz, unit axis toward the toes (2,), length and width (m)."""
     cs = _horizontal(m, BALL_HEIGHT * H)
     c = _nearest_contour(cs, np.array([ankle[0], BALL_HEIGHT * H, ankle[2]]), 0.25 * H)
     if c is None:
@@ -498,14 +585,44 @@ def _foot(m, H, ankle):
     if axis[1] < 0:
         axis = -axis                                          # toward the toes (+z)
     s = (pts - mean) @ axis
-    length = s.max() - s.min()
-    ball2 = mean + (s.max() - BALL_FRACTION * length) * axis
-    direction = np.array([axis[0], 0.0, axis[1]])
-    sec = m.cut(np.array([ball2[0], BALL_HEIGHT * H, ball2[1]]), direction)
-    sec = _nearest_contour(sec, np.array([ball2[0], BALL_HEIGHT * H, ball2[1]]), 0.1 * H)
-    if sec is None:
-        return np.array([ball2[0], BALL_HEIGHT * H, ball2[1]])
-    return np.array([sec.centroid[0], BALL_HEIGHT * H, sec.centroid[2]])
+    w = (pts - mean) @ np.array([-axis[1], axis[0]])
+    return mean + s.min() * axis, axis, float(np.ptp(s)), float(np.ptp(w))
+
+
+def _arm_trace(m, H, s):
+    """Cross-section trace of one arm from the finger tip, and where the upper arm's
+    axis leaves the shoulder; None if the arm cannot be followed (touching the body)."""
+    tip = m.v[np.argmax(s * m.v[:, 0])]
+    toward = np.array([s * 0.10 * H, 0.80 * H, 0.0])
+    tr = _trace_limb(m, tip, toward, 0.004 * H, 0.015 * H ** 2, 0.03 * H)
+    if len(tr.t) < 40:
+        return None
+    end = tr.t[-1]
+    upper = (tr.t > end - 0.10 * H) & (tr.t < end - 0.01 * H)
+    if upper.sum() < 4:
+        upper = tr.t > 0.6 * end
+    c, d = _fit_line(tr.centroids[upper])
+    if d @ (tr.centroids[-1] - tr.centroids[0]) < 0:
+        d = -d
+    tc = float(np.mean(tr.t[upper]))
+    r = float(np.median(tr.radii[upper]))
+    hits = m.hits(c, d)
+    hits = hits[hits > 0]
+    t_exit_line = float(hits[0]) if len(hits) else float(end - tc + 2 * r)
+    band = np.nonzero((tr.t > 0.07 * H) & (tr.t < 0.14 * H))[0]    # the wrist's narrowing
+    narrow = float(tr.t[band[np.argmin(tr.radii[band])]]) if len(band) else HAND * H
+    return {"t": tr.t, "cen": tr.centroids, "rad": tr.radii, "narrow": narrow,
+            "end": float(end), "c": c, "d": d, "tc": tc,
+            "r": r, "t_exit": tc + t_exit_line, "exit": c + t_exit_line * d,
+            "exit_found": bool(len(hits))}
+
+
+def _arm_point(a: dict, t: float) -> np.ndarray:
+    """Point of the arm's axis at arc parameter t from the finger tip: the trace's
+    centroids, continued by the upper arm's line past the trace's end."""
+    if t <= a["t"][-1]:
+        return np.array([np.interp(t, a["t"], a["cen"][:, i]) for i in range(3)])
+    return a["c"] + (t - a["tc"]) * a["d"]
 
 
 def _snap(m, point, direction, max_dist):
@@ -528,95 +645,79 @@ def _arm_from_tracker(m, H, tracker, side):
             names[2]: _snap(m, wr, d2, 0.06 * H)}
 
 
-def _arms(m, H, report, tracker=None, notes=None):
-    """Shoulder, elbow and wrist of both arms in the body frame (tracker: (18, 3) body
-    frame or None, used only if an arm cannot be followed in the mesh)."""
-    out = {}
+def _at(ms: _Measures, col: np.ndarray, y: float) -> float:
+    """A trunk profile column (N,) at height y (linear, NaN rows skipped)."""
+    ok = np.isfinite(col)
+    return float(np.interp(y, ms.ys[ok], col[ok]))
+
+
+def _place_limbs(ms: _Measures, C: dict, report: dict) -> dict:
+    """Hips, knees, ankles, feet, shoulders, elbows and wrists (body frame)."""
+    H, out = ms.H, {}
+    hip_y = C["HIP_Y"] * H + C["HIP_C"] * ms.crotch
+    tr = ms.trunk
+    px = _at(ms, tr[:, 1], hip_y)
+    half = 0.5 * (_at(ms, tr[:, 4], hip_y) - _at(ms, tr[:, 3], hip_y))
+    zb, zf = _at(ms, tr[:, 5], hip_y), _at(ms, tr[:, 6], hip_y)
+    ankle_y = C["ANKLE_Y"] * H
+    knee_y = ankle_y + (C["KNEE_Y"] + C["KNEE_YH"] * (H / REF_HEIGHT - 1.0)) * (
+        ms.crotch - ankle_y)
     for s, side in ((+1, "Left"), (-1, "Right")):
-        tip = m.v[np.argmax(s * m.v[:, 0])]
-        toward = np.array([s * 0.10 * H, 0.80 * H, 0.0])
-        tr = _trace_limb(m, tip, toward, 0.004 * H, 0.015 * H ** 2, 0.03 * H)
-        if len(tr.t) < 40:
-            fallback = _arm_from_tracker(m, H, tracker, side)
-            if fallback is None:
-                raise DepthPoseError(
-                    f"could not follow the {side.lower()} arm in the body mesh; the rig "
-                    "needs the arms away from the body (A- or T-pose), or a tracker skeleton")
-            out.update(fallback)
-            for n in fallback:
+        out["Hip" + side] = np.array([px + s * C["HIP_X"] * half, hip_y,
+                                      zb + C["HIP_Z"] * (zf - zb)])
+        p = ms.legs[s]
+        kx, kz, kr = (np.interp(knee_y, p[:, 0], p[:, i]) for i in (2, 3, 1))
+        out["Knee" + side] = np.array([kx, knee_y, kz + C["KNEE_DZ"] * kr])
+        heel, axis, length, width = ms.foot[s]
+        a3 = np.array([axis[0], 0.0, axis[1]])
+        out["Ankle" + side] = _line_at(*ms.shank[s], 1, ankle_y) + C["ANKLE_FWD"] * length * a3
+        medial = np.array([-axis[1], axis[0]])
+        if medial @ np.array([s, 0.0]) > 0:
+            medial = -medial
+        fp = heel + C["FOOT_ALONG"] * length * axis + C["FOOT_MED"] * width * medial
+        out["Foot" + side] = np.array([fp[0], C["FOOT_Y"] * H, fp[1]])
+        report["Hip" + side] = "above the crotch, in the pelvis loop's width and depth"
+        report["Knee" + side] = "leg's cross-section centre, a fraction of ankle -> hip"
+        report["Ankle" + side] = "shank axis at ankle height"
+        report["Foot" + side] = "foot outline, a fraction of its length from the heel"
+        a = ms.arm.get(s)
+        if a is None:
+            out.update(ms.tracker_arm[s])
+            for n in ms.tracker_arm[s]:
                 report[n] = "tracker joint moved to the arm's cross-section centre"
-            if notes is not None:
-                notes.append(f"the {side.lower()} arm could not be followed in the mesh; "
-                             "its joints come from the tracker (check them)")
             continue
-        # wrist: the narrowest loop between the hand and the forearm, blended with the
-        # hand length (Drillis-Contini)
-        band = (tr.t > 0.07 * H) & (tr.t < 0.14 * H)
-        k = np.nonzero(band)[0]
-        t_narrow = tr.t[k[np.argmin(tr.perimeters[k])]] if len(k) else 0.1 * H
-        t_wrist = 0.5 * t_narrow + 0.5 * (0.97 * HAND * H)
-        wrist = _interp_centroid(tr, t_wrist)
-        # elbow: the bulge of the elbow in the radius profile
-        t_elbow = _bulge(tr.t, tr.radii, t_wrist + 0.10 * H, t_wrist + 0.19 * H)
-        if t_elbow is None:
-            t_elbow = t_wrist + FOREARM * H
-            report["Elbow" + side] = "forearm length ratio"
-        else:
-            report["Elbow" + side] = "elbow bulge in the arm's width profile"
-        elbow = _interp_centroid(tr, t_elbow)
-        # shoulder: on the upper arm's axis, SHOULDER_DEPTH radii inside the point where
-        # that axis leaves the deltoid; blended with the upper-arm length
-        upper = (tr.t > t_elbow + 0.03 * H) & (tr.t < tr.t[-1] - 0.015 * H)
-        if upper.sum() < 4:
-            upper = tr.t > t_elbow
-        c, d = _fit_line(tr.centroids[upper])
-        if d @ (tr.centroids[-1] - elbow) < 0:
-            d = -d
-        r = float(np.median(tr.radii[upper]))
-        hits = m.hits(elbow, d)
-        hits = hits[hits > 0.1 * H]
-        cand = []
-        if len(hits):
-            cand.append(hits[0] - SHOULDER_DEPTH * r)
-        cand.append(UPPER_ARM * H)
-        t_sh = float(np.mean(cand))
-        report["Shoulder" + side] = "upper-arm axis inside the deltoid" if len(cand) > 1 \
-            else "upper-arm length ratio"
-        out["Shoulder" + side] = elbow + t_sh * d
-        out["Elbow" + side], out["Wrist" + side] = elbow, wrist
-        report["Wrist" + side] = "narrowest loop between hand and forearm"
+        out["Wrist" + side] = _arm_point(a, C["WR_T"] * a["t_exit"] + C["WR_TH"] * H)
+        out["Elbow" + side] = _arm_point(a, C["EL_TN"] * a["narrow"] + C["EL_TE"] * a["end"])
+        d = a["d"]
+        across = np.array([0.0, 1.0, 0.0]) - d[1] * d
+        across /= np.linalg.norm(across)
+        out["Shoulder" + side] = (_arm_point(a, C["SH_TE"] * a["end"] + C["SH_TH"] * H)
+                                  + a["r"] * (C["SH_UP"] * across
+                                              + C["SH_FWD"] * np.array([0.0, 0.0, 1.0])))
+        report["Wrist" + side] = report["Elbow" + side] = "arm's cross-section trace, a " \
+            "fraction of the finger tip -> shoulder length"
+        report["Shoulder" + side] = "upper-arm axis, a fraction of the arm's trace"
     return out
 
 
-def _trunk(m, H, j, report):
-    """Head, ShoulderCenter, Spine and HipCenter on the midline, body frame."""
-    out = {}
-    ys = np.arange(0.80, 0.995, 0.004) * H
-    rows = []
-    for y in ys:
-        c = _nearest_contour(_horizontal(m, y), np.array([0.0, y, 0.0]), 0.15 * H)
-        rows.append((y, c.area if c else np.nan, *(c.centroid if c else (np.nan,) * 3)))
-    rows = np.array(rows)
-    neck_band = (rows[:, 0] > 0.83 * H) & (rows[:, 0] < 0.92 * H)
-    k_neck = np.nonzero(neck_band)[0][np.nanargmin(rows[neck_band, 1])]
-    head_band = np.arange(len(rows)) > k_neck
-    k_head = np.nonzero(head_band)[0][np.nanargmax(rows[head_band, 1])]
-    out["Head"] = rows[k_head, 2:5].copy()
-    report["Head"] = "widest cross-section of the head"
-    sh_y = 0.5 * (j["ShoulderLeft"][1] + j["ShoulderRight"][1])
-    sc_y = sh_y + SHOULDER_CENTER_ABOVE * H
-    out["ShoulderCenter"] = np.array([0.0, sc_y, rows[k_neck, 4]])
-    report["ShoulderCenter"] = "neck's centre, above the shoulder joints"
-    hip_y = 0.5 * (j["HipLeft"][1] + j["HipRight"][1])
-    hc_y = hip_y + HIP_CENTER_ABOVE * H
-    pelvis = _nearest_contour(_horizontal(m, hc_y), np.array([0.0, hc_y, 0.0]), 0.2 * H)
-    out["HipCenter"] = np.array([0.0, hc_y, pelvis.centroid[2]])
-    report["HipCenter"] = "pelvis cross-section centre, above the hip joints"
-    sp_y = 0.5 * (sc_y + hc_y)
-    hits = m.hits(np.array([0.0, sp_y, 0.0]), np.array([0.0, 0.0, 1.0]))
-    back, front = hits.min(), hits.max()
-    out["Spine"] = np.array([0.0, sp_y, back + SPINE_DEPTH * (front - back)])
-    report["Spine"] = "a third of the trunk's depth in front of the back"
+def _place_trunk(ms: _Measures, C: dict, j: dict, report: dict) -> dict:
+    """Head, ShoulderCenter, Spine and HipCenter on the midline (body frame)."""
+    H, tr, out = ms.H, ms.trunk, {}
+    head_y = (1.0 - C["HEAD_Y"]) * H
+    out["Head"] = np.array([0.0, head_y, ms.head_z[0] + C["HEAD_Z"] * np.ptp(ms.head_z)])
+    report["Head"] = "a fraction of the head's height and depth"
+    sc_y = C["SC_Y"] * H + C["SC_C"] * ms.crotch
+    back, front = _at(ms, ms.mid[:, 0], sc_y), _at(ms, ms.mid[:, 1], sc_y)
+    out["ShoulderCenter"] = np.array([0.0, sc_y, back + C["SC_Z"] * (front - back)])
+    report["ShoulderCenter"] = "height from H and the crotch, in the trunk's depth"
+    hc_y = C["HC_Y"] * H + C["HC_C"] * ms.crotch
+    zb, zf = _at(ms, tr[:, 5], hc_y), _at(ms, tr[:, 6], hc_y)
+    out["HipCenter"] = np.array([0.0, hc_y, zb + C["HC_Z"] * (zf - zb)])
+    report["HipCenter"] = "height from H and the crotch, in the pelvis loop's depth"
+    sp_y = C["SP_Y"] * H + C["SP_C"] * ms.crotch
+    back, front = _at(ms, ms.mid[:, 0], sp_y), _at(ms, ms.mid[:, 1], sp_y)
+    out["Spine"] = np.array([0.0, sp_y, back + C["SP_Z"] * (front - back)])
+    report["Spine"] = "height from H and the crotch, in the trunk's depth"
     return out
 
 
@@ -632,35 +733,55 @@ def _symmetrise(j):
     return j
 
 
-def embed_skeleton(vertices: np.ndarray, faces: np.ndarray,
-                   tracker_joints: np.ndarray | None = None,
-                   symmetric: bool = True) -> EmbedResult:
-    """Place the 18 rig joints inside a closed body mesh in the standard pose.
+def _place(ms: _Measures, C: dict, symmetric: bool, report: dict) -> np.ndarray:
+    """All 18 joints (18, 3) in the body frame from the measures and coefficients C."""
+    j = _place_limbs(ms, C, report)
+    if symmetric:
+        j = _symmetrise(j)
+    j.update(_place_trunk(ms, C, j, report))
+    return np.array([j[n] for n in sk.JOINT_NAMES])
 
-    vertices (V, 3) m and faces (F, 3) int (outward, watertight); tracker_joints (18, 3)
-    m in the same frame (NaN for absent joints) or None. ``symmetric``: mirror-average
-    left/right pairs about the body's midline (the default: cues on a reconstructed
-    mesh are noisier than a real subject's asymmetry). Returns joints (18, 3) m in the
-    mesh's frame and a report.
-    """
+
+def measure_body(vertices: np.ndarray, faces: np.ndarray,
+                 tracker_joints: np.ndarray | None = None, up: np.ndarray | None = None,
+                 front: np.ndarray | None = None):
+    """Body frame, measures, notes and report of a mesh (what embed_skeleton reads
+    before placing joints; fit_calibration works on these)."""
     v = np.asarray(vertices, dtype=np.float64)
     f = np.asarray(faces, dtype=np.int64)
     tracker = None if tracker_joints is None else np.asarray(tracker_joints, float)
     if tracker is not None and not np.isfinite(tracker).any():
         tracker = None
-    frame, notes = body_frame(v, f, tracker)
+    frame, notes = body_frame(v, f, tracker, up=up, front=front)
     q = frame.to_body(v)
     m = _Mesh(q, f)
     H = float(q[:, 1].max())
     report: dict = {"height_m": H}
-    j = _legs(m, H, notes, report)
     tracker_body = None if tracker is None else frame.to_body(tracker)
-    j.update(_arms(m, H, report, tracker_body, notes))
-    if symmetric:
-        j = _symmetrise(j)
-    j.update(_trunk(m, H, j, report))
-    body = np.array([j[n] for n in sk.JOINT_NAMES])
-    joints = frame.from_body(body)
+    ms = _measure(m, H, notes, report, tracker_body)
+    return frame, ms, notes, report, tracker
+
+
+def embed_skeleton(vertices: np.ndarray, faces: np.ndarray,
+                   tracker_joints: np.ndarray | None = None,
+                   symmetric: bool = True, up: np.ndarray | None = None,
+                   front: np.ndarray | None = None,
+                   calibration: dict | None = None) -> EmbedResult:
+    """Place the 18 rig joints inside a closed body mesh in the standard pose.
+
+    vertices (V, 3) m and faces (F, 3) int (outward, watertight); tracker_joints (18, 3)
+    m in the same frame (NaN for absent joints) or None: it only orients the body and
+    labels its sides (and stands in for an arm the mesh cannot follow). ``symmetric``:
+    mirror-average left/right pairs about the body's midline (the default: cues on a
+    reconstructed mesh are noisier than a real subject's asymmetry). ``up`` / ``front``
+    (3,): the subject's head direction and facing direction in the mesh's frame, when
+    known (else inferred). ``calibration``: coefficients replacing CALIBRATION (refits).
+    Returns joints (18, 3) m in the mesh's frame and a report.
+    """
+    frame, ms, notes, report, tracker = measure_body(vertices, faces, tracker_joints, up,
+                                                     front)
+    C = CALIBRATION if calibration is None else {**CALIBRATION, **calibration}
+    joints = frame.from_body(_place(ms, C, symmetric, report))
     terr = None
     if tracker is not None:
         terr = np.linalg.norm(tracker - joints, axis=1)
@@ -669,3 +790,29 @@ def embed_skeleton(vertices: np.ndarray, faces: np.ndarray,
             notes.append("tracker joints more than 10 cm from the body's: " + ", ".join(bad))
     return EmbedResult(joints=joints, frame=frame, report=report, tracker_error_m=terr,
                        notes=tuple(notes))
+
+
+def fit_calibration(samples: list, start: dict | None = None, symmetric: bool = True,
+                    names: list[str] | None = None) -> dict:
+    """Least-squares fit of the placement coefficients.
+
+    samples: (measures, true joints (18, 3) in the body frame) per body, as
+    ``measure_body`` gives them (its frame maps the truth). Minimises the joints' errors
+    (plain least squares from ``start``, then from there a soft-L1 loss with a 10 mm
+    scale, so one body's failed cue cannot drag a coefficient).
+    Returns a full coefficient dict.
+    """
+    from scipy.optimize import least_squares
+
+    C0 = dict(CALIBRATION if start is None else start)
+    keys = list(C0) if names is None else list(names)
+
+    def resid(x):
+        C = {**C0, **dict(zip(keys, x))}
+        return np.concatenate([(_place(ms, C, symmetric, {}) - truth).ravel()
+                               for ms, truth in samples])
+
+    x0 = np.array([C0[k] for k in keys])
+    x0 = least_squares(resid, x0, diff_step=1e-3).x        # plain least squares first,
+    sol = least_squares(resid, x0, loss="soft_l1", f_scale=0.01, diff_step=1e-3)  # then robust
+    return {**C0, **dict(zip(keys, map(float, sol.x)))}

@@ -1,26 +1,41 @@
-"""Skeleton embedding on synthetic bodies with known joints (core/embed.py).
+"""Skeleton embedding (core/embed.py).
 
-Bodies are the synthetic generator's true meshes, decimated to the ~10k vertices of a
-reconstructed model.ply, plus a version with 2 mm normal noise and Taubin smoothing
-(what a TSDF reconstruction does). Bar (issue 5): mean joint error <= 20 mm, no joint
-off by more than 40 mm, with the synthetic tracker's realistic errors (per-subject
-bias, per-joint noise, one gross limb error) and with no tracker at all.
+Accuracy is tested on real anatomy: the two body-library bodies held out of the
+embedding's calibration (tests/data/bodies: dev_teen, dev_m_elder), standard-pose mesh
+and a proxy-reconstructed mesh of one, against their true joint centres. Bar (issue 10):
+mean <= 15 mm, max <= 40 mm.
+
+The project's synthetic bodies (core/synth_body.py) place their joints by their own
+convention, not at the anatomical centres the embedding is calibrated to (ShoulderCenter
+0.020 H above the shoulder joints where the library's C7-level neck base is 0.050-0.061 H
+above them; the knee at 0.54 of hip -> ankle from the hip where the library's knees lie
+at 0.40-0.54; the shoulder joints at a fixed 0.795 H and a fixed width, not inside the
+deltoid). On them the tests check robustness (tracker, noise, orientation, symmetry,
+arms against the body) against a looser bar measured for that definition gap, and the
+embedding's consistency under noise and rotation in millimetres.
 """
 from __future__ import annotations
 
 import functools
+from pathlib import Path
 
 import numpy as np
 import pytest
 
 from depth_pose.core import skeleton as sk
 from depth_pose.core.embed import cross_sections, embed_skeleton, line_hits
+from depth_pose.core.errors import DepthPoseError
 from depth_pose.core.synth import TrackerModel, synthetic_body, tracker_bias, tracker_skeleton
 
 #: (seed, height m, build, sex): thin/heavy, male/female.
 BUILDS = [(1, 1.75, 0.5, "male"), (2, 1.60, 0.05, "female"), (3, 1.92, 0.95, "male"),
           (4, 1.65, 0.9, "female")]
-MEAN_BAR, MAX_BAR = 0.020, 0.040
+#: Synthetic bodies (definition gap, see above): measured with the library calibration
+#: mean 25-36 mm, max 51-75 mm over the four builds, with or without tracker or noise.
+MEAN_BAR, MAX_BAR = 0.045, 0.090
+#: Real anatomy (held-out library bodies), the issue's bar.
+LIB_MEAN_BAR, LIB_MAX_BAR = 0.015, 0.040
+DATA = Path(__file__).parent / "data" / "bodies"
 
 
 def decimate(vertices, faces, target=10000, noise=0.0, smooth=0, seed=0):
@@ -95,8 +110,11 @@ CASES = [(k, t, False) for k in range(len(BUILDS)) for t in ("synth", "none")] +
 
 @pytest.mark.parametrize("k,tracker,noisy", CASES)
 def test_embedding_bar(k, tracker, noisy):
-    """Measured (mm, mean/max): 3.8/8.6, 4.6/12.0, 7.2/12.2, 5.5/10.3 on the clean
-    meshes, with or without tracker; 4-6/14-18 on the noisy ones. Bar 20/40."""
+    """Synthetic bodies, library calibration. Measured (mm, mean/max): 30.1/51.1,
+    25.1/68.7, 35.7/75.3, 35.7/61.3 on the clean meshes, with or without tracker;
+    25.4/68.9, 35.3/74.5 on the noisy ones (before the recalibration on real anatomy:
+    3.8-7.2 / 8.6-12.2, the constants then fitted on these same bodies). Bar 45/90: a
+    gross failure (a wrong cue, a flipped side) breaks it, the definition gap does not."""
     body = subject(k)[0]
     e = errors(embedded(k, tracker, noisy), body)
     worst = sk.JOINT_NAMES[int(np.argmax(e))]
@@ -157,6 +175,8 @@ def test_turned_subject():
     res = embed_skeleton((v - c) @ r.T + c, f, None)
     e = np.linalg.norm(res.joints - ((body.joints - c) @ r.T + c), axis=1)
     assert e.mean() <= MEAN_BAR and e.max() <= MAX_BAR
+    upright = embedded(0, "none").joints
+    assert np.abs(res.joints - ((upright - c) @ r.T + c)).max() < 0.002   # same joints
 
 
 def test_cross_section_of_a_cylinder():
@@ -198,3 +218,92 @@ def test_arms_against_the_body_fall_back_to_the_tracker():
     e = np.linalg.norm(res.joints - jt, axis=1)
     assert any("from the tracker" in n for n in res.notes)
     assert e.mean() <= MEAN_BAR and e.max() <= MAX_BAR
+
+
+# ----------------------------------------------------------------------------------
+# Real anatomy: the two library bodies held out of the calibration
+
+
+@functools.lru_cache(maxsize=None)
+def library(name: str):
+    from depth_pose.core.body_library import load_body
+    return load_body(DATA / f"{name}.npz")
+
+
+@functools.lru_cache(maxsize=None)
+def library_proxy(name: str):
+    from depth_pose.core.body_library import proxy_reconstruction
+    v, f, _ = library(name)
+    return proxy_reconstruction(v, f, points=200000)
+
+
+def _report(label, e):
+    worst = sk.JOINT_NAMES[int(np.argmax(e))]
+    print(f"{label}: mean {e.mean() * 1e3:.1f} mm, max {e.max() * 1e3:.1f} mm ({worst})")
+    return worst
+
+
+@pytest.mark.parametrize("name", ["dev_teen", "dev_m_elder"])
+def test_held_out_library_body(name):
+    """Standard-pose mesh of a body the constants never saw. Measured (mm, mean/max):
+    dev_teen 10.9/31.5 (knees), dev_m_elder 13.4/30.0 (hips)."""
+    v, f, truth = library(name)
+    e = np.linalg.norm(embed_skeleton(v, f).joints - truth, axis=1)
+    worst = _report(name, e)
+    assert e.mean() <= LIB_MEAN_BAR
+    assert e.max() <= LIB_MAX_BAR, worst
+
+
+def test_held_out_library_body_reconstructed():
+    """A proxy of the turntable reconstruction of dev_teen (dense noisy samples, no
+    soles, Poisson, decimated to 10k vertices; core/body_library.py): the same bar.
+    Measured (mm, mean/max): 10.4/30.8 with 300k samples."""
+    v, f = library_proxy("dev_teen")
+    truth = library("dev_teen")[2]
+    e = np.linalg.norm(embed_skeleton(v, f).joints - truth, axis=1)
+    worst = _report("dev_teen proxy", e)
+    assert e.mean() <= LIB_MEAN_BAR
+    assert e.max() <= LIB_MAX_BAR, worst
+
+
+def test_library_tracker_only_orients():
+    """A biased, noisy tracker with one gross limb (as the synthetic Kinect's) moves no
+    joint; a mirrored one (left and right swapped) is reported, and the feet decide."""
+    v, f, truth = library("dev_m_elder")
+    rng = np.random.default_rng(3)
+    t = truth + np.array([0.0, -0.04, 0.0]) + rng.normal(0, 0.03, truth.shape)
+    t[sk.JOINT_INDEX["WristLeft"]] += np.array([0.0, 0.0, -0.20])
+    base = embed_skeleton(v, f).joints
+    res = embed_skeleton(v, f, t)
+    assert np.abs(res.joints - base).max() < 1e-3
+    assert any("WristLeft" in n for n in res.notes)
+    mirrored = embed_skeleton(v, f, t[list(sk.MIRROR)])
+    assert np.abs(mirrored.joints - base).max() < 1e-3
+    assert any("mirrored" in n for n in mirrored.notes)
+
+
+def test_library_known_axes_any_orientation():
+    """The body lying along +x of the mesh's frame, facing +z, with up/front given:
+    the same joints as upright with its own axes given, and the bar (inference alone
+    would take the camera's up, which is not the body's here); the inferred frame of
+    the upright body is within 1 cm of the given one (measured 5.8 mm: the principal
+    axis leans slightly); without axes, a 30 degree turn is followed exactly."""
+    from scipy.spatial.transform import Rotation
+
+    v, f, truth = library("dev_teen")
+    base = embed_skeleton(v, f).joints
+    # camera frame: up is -y, the subject faces the camera (-z)
+    r = Rotation.align_vectors([[1.0, 0, 0], [0, 0, 1.0]], [[0, -1.0, 0], [0, 0, -1.0]])[0]
+    R = r.as_matrix()
+    res = embed_skeleton(v @ R.T, f, up=np.array([1.0, 0, 0]), front=np.array([0, 0, 1.0]))
+    given = embed_skeleton(v, f, up=np.array([0, -1.0, 0]), front=np.array([0, 0, -1.0]))
+    assert np.abs(res.joints - given.joints @ R.T).max() < 1e-3
+    e = np.linalg.norm(res.joints - truth @ R.T, axis=1)
+    assert e.mean() <= LIB_MEAN_BAR and e.max() <= LIB_MAX_BAR
+    assert np.abs(given.joints - base).max() < 0.010    # the inferred frame: near the true
+    turned = Rotation.from_euler("y", 30.0, degrees=True).as_matrix()
+    c = truth[0]
+    res = embed_skeleton((v - c) @ turned.T + c, f)
+    assert np.abs(res.joints - ((base - c) @ turned.T + c)).max() < 0.002
+    with pytest.raises(DepthPoseError, match="front"):
+        embed_skeleton(v, f, up=np.array([0, -1.0, 0]), front=np.array([0, 1.0, 0]))
