@@ -395,6 +395,10 @@ HAND = 0.108                  # wrist to finger tip
 BALL_HEIGHT = 0.013
 SHANK_BAND = (0.06, 0.13)
 
+#: Knee cue's stand-in when a leg shows no calf: its typical place in the library (the
+#: median over the six calibration bodies of the S cue's fraction of ankle -> crotch).
+KNEE_S_FALLBACK = 0.595
+
 #: Reference stature (m) for the allometric terms (about the adult mean of Drillis-Contini).
 REF_HEIGHT = 1.75
 
@@ -419,10 +423,12 @@ CALIBRATION = {
     "HIP_C": 0.8002,       # ... plus this fraction of the crotch's height
     "HIP_X": 0.6143,       # hip joints from the pelvis centre, fraction of its half-width
     "HIP_Z": 0.4429,       # hip joints in the pelvis loop's depth
-    "KNEE_Y": 0.5860,      # knee along ankle -> crotch height, for a REF_HEIGHT body
-    "KNEE_YH": -0.4063,    # ... change per unit of H / REF_HEIGHT - 1 (allometry: in the
-                           # library, short bodies have relatively short thighs)
-    "KNEE_DZ": 0.0556,     # knee ahead of the leg's centroid, leg radii
+    "KNEE_Y": 0.2367,      # knee above the ankle: this fraction of ankle -> crotch for a
+                           # REF_HEIGHT body ...
+    "KNEE_YH": -0.3099,    # ... changed by this per unit of H / REF_HEIGHT - 1 (allometry:
+                           # in the library, short bodies have relatively short thighs) ...
+    "KNEE_S": 0.5760,      # ... plus this fraction of ankle -> the leg's sagittal S cue
+    "KNEE_DZ": 0.0675,     # knee ahead of the leg's centroid, leg radii
     "HC_Y": 0.2309,        # HipCenter's height: this fraction of H ...
     "HC_C": 0.6393,        # ... plus this fraction of the crotch's height
     "HC_Z": 0.4698,        # HipCenter in the pelvis loop's depth
@@ -434,11 +440,11 @@ CALIBRATION = {
     "SP_Z": 0.2294,        # Spine in the midline's depth there
     "HEAD_Y": 0.0687,      # Head below the head top, fraction of H
     "HEAD_Z": 0.5065,      # Head in the head's depth
-    "WR_T": 0.5779,        # wrist from the finger tip: fraction of the arm's length
-    "WR_TH": -0.1553,      # ... plus this fraction of H
-    "EL_TN": 0.3091,       # elbow from the finger tip: this many times the narrowest
+    "WR_T": 0.5653,        # wrist from the finger tip: fraction of the arm's length
+    "WR_TH": -0.1498,      # ... plus this fraction of H
+    "EL_TN": 0.3212,       # elbow from the finger tip: this many times the narrowest
                            # loop's distance (the wrist's narrowing) ...
-    "EL_TE": 0.5635,       # ... plus this fraction of the arm's trace (tip -> armpit)
+    "EL_TE": 0.5599,       # ... plus this fraction of the arm's trace (tip -> armpit)
     "SH_TE": 0.7829,       # shoulder from the finger tip: this fraction of the trace ...
     "SH_TH": 0.1104,       # ... plus this fraction of H, along the upper arm's axis
     "SH_UP": -0.1920,      # shoulder above the axis (across it, toward up), upper-arm radii
@@ -472,7 +478,9 @@ class _Measures:
     (NaN where none); mid (N, 2): back and front z of that loop on the midline (|x| <
     1 cm); legs {+1/-1: (K, 4) y, radius, centroid x, z} (left +1, right -1); neck_y;
     head_z (2,) back and front of the head above the chin; shank {s: (centre, dir)};
-    foot {s: (heel (2,) xz, axis (2,), length, width)}; arm {s: dict or None}.
+    foot {s: (heel (2,) xz, axis (2,), length, width)}; arm {s: dict or None};
+    tracker_arm {s: joints} for an arm the mesh cannot follow; knee_s {s: height m} of
+    the leg's sagittal S (see _knee_cue).
     """
 
     H: float
@@ -487,6 +495,7 @@ class _Measures:
     foot: dict
     arm: dict
     tracker_arm: dict
+    knee_s: dict
 
 
 def _loop_row(c: Contour | None, band: float) -> list[float]:
@@ -568,8 +577,40 @@ def _measure(m: "_Mesh", H: float, notes: list, report: dict,
             tracker_arm[s] = fallback
             notes.append(f"the {side.lower()} arm could not be followed in the mesh; "
                          "its joints come from the tracker (check them)")
+    knee_s = {}
+    for s in (+1, -1):
+        knee_s[s] = _knee_cue(prof[s], ANKLE_HEIGHT * H, crotch)
+        if knee_s[s] is None:
+            knee_s[s] = ANKLE_HEIGHT * H + KNEE_S_FALLBACK * (crotch - ANKLE_HEIGHT * H)
+            notes.append("no calf in the leg's profile (a loose garment?); the knee "
+                         "placed by ratio")
     return _Measures(H, crotch, ys, trunk, mid, prof, neck_y, head_z, shank, foot, arm,
-                     tracker_arm)
+                     tracker_arm, knee_s)
+
+
+def _knee_cue(p: np.ndarray, ankle_y: float, crotch: float) -> float | None:
+    """The leg's sagittal S: seen from the side, the leg's centroid is furthest back at
+    the calf and furthest forward at the top of the thigh, and swings forward across the
+    knee. Returns the height (m) where the centroid's depth crosses halfway between the
+    two, or None without a calf. p (K, 4): y, radius, centroid x, z (sorted by y)."""
+    y = p[:, 0]
+    z = np.convolve(np.pad(p[:, 3], 2, mode="edge"), np.ones(5) / 5, mode="valid")
+    u = (y - ankle_y) / (crotch - ankle_y)
+    calf = np.nonzero((u > 0.2) & (u < 0.6))[0]
+    if len(calf) < 5:
+        return None
+    k0 = calf[np.argmin(z[calf])]
+    thigh = np.nonzero((y > y[k0]) & (u < 0.92))[0]
+    if len(thigh) < 5:
+        return None
+    k1 = thigh[np.argmax(z[thigh])]
+    half = 0.5 * (z[k0] + z[k1])
+    seg = np.arange(k0, k1 + 1)
+    above = np.nonzero(z[seg] >= half)[0]
+    if z[k1] - z[k0] < 0.002 or not len(above) or above[0] == 0:
+        return None
+    k = seg[above[0]]
+    return float(np.interp(half, [z[k - 1], z[k]], [y[k - 1], y[k]]))
 
 
 def _foot_outline(m, H, ankle):
@@ -660,12 +701,12 @@ def _place_limbs(ms: _Measures, C: dict, report: dict) -> dict:
     half = 0.5 * (_at(ms, tr[:, 4], hip_y) - _at(ms, tr[:, 3], hip_y))
     zb, zf = _at(ms, tr[:, 5], hip_y), _at(ms, tr[:, 6], hip_y)
     ankle_y = C["ANKLE_Y"] * H
-    knee_y = ankle_y + (C["KNEE_Y"] + C["KNEE_YH"] * (H / REF_HEIGHT - 1.0)) * (
-        ms.crotch - ankle_y)
+    ratio = (C["KNEE_Y"] + C["KNEE_YH"] * (H / REF_HEIGHT - 1.0)) * (ms.crotch - ankle_y)
     for s, side in ((+1, "Left"), (-1, "Right")):
         out["Hip" + side] = np.array([px + s * C["HIP_X"] * half, hip_y,
                                       zb + C["HIP_Z"] * (zf - zb)])
         p = ms.legs[s]
+        knee_y = ankle_y + ratio + C["KNEE_S"] * (ms.knee_s[s] - ankle_y)
         kx, kz, kr = (np.interp(knee_y, p[:, 0], p[:, i]) for i in (2, 3, 1))
         out["Knee" + side] = np.array([kx, knee_y, kz + C["KNEE_DZ"] * kr])
         heel, axis, length, width = ms.foot[s]
@@ -677,7 +718,8 @@ def _place_limbs(ms: _Measures, C: dict, report: dict) -> dict:
         fp = heel + C["FOOT_ALONG"] * length * axis + C["FOOT_MED"] * width * medial
         out["Foot" + side] = np.array([fp[0], C["FOOT_Y"] * H, fp[1]])
         report["Hip" + side] = "above the crotch, in the pelvis loop's width and depth"
-        report["Knee" + side] = "leg's cross-section centre, a fraction of ankle -> hip"
+        report["Knee" + side] = "leg's cross-section centre, from the leg's S cue and " \
+            "the crotch"
         report["Ankle" + side] = "shank axis at ankle height"
         report["Foot" + side] = "foot outline, a fraction of its length from the heel"
         a = ms.arm.get(s)
