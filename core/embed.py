@@ -1,13 +1,15 @@
 """Skeleton embedding: the 18 rig joints placed inside the complete body mesh.
 
-Joints go to the centres of the body's cross-sections ("joint contours", paper 2.2):
-a plane through the joint, across the limb, cuts the surface in a closed loop, and
-the joint sits at that loop's area centroid. Where along a limb the joint lies
-(knee, elbow, wrist, shoulder, hip) cross-sections alone cannot say; there we use
-geometric cues of the mesh (sole plane, crotch, extremities, width profiles) and,
-where the mesh has no cue, Drillis-Contini anthropometric ratios of the measured
-body height. The tracker skeleton, when there is one, only orients the body and
-labels its limbs (which side is left, which way is forward): tracker positions are
+Limb joints lie on the limb's axis, the trace of its cross-section centres ("joint
+contours", paper 2.2: a plane across the limb cuts the surface in a closed loop, whose
+area centroid is the axis). Where along the axis a joint lies, and where the trunk's
+joints lie in its depth, is read from robust, topology-free landmarks (sole, crotch,
+head top, the calf and thigh in the leg's side profile, the arm's finger tip, wrist
+narrowing and armpit, the feet's outline, the trunk's back and front on the midline)
+in normalised units, with coefficients fitted by least squares to the anatomical joint
+centres of real bodies (the body library; see CALIBRATION). The tracker skeleton, when
+there is one, only orients the body and labels its limbs (which side is left, which way
+is forward), and stands in for an arm the mesh cannot follow: tracker positions are
 biased (hips high and wide) and sometimes grossly wrong, so they never set a joint.
 Its disagreement with the embedded joints is reported per joint.
 
@@ -395,6 +397,12 @@ HAND = 0.108                  # wrist to finger tip
 BALL_HEIGHT = 0.013
 SHANK_BAND = (0.06, 0.13)
 
+#: Crotch rays reach this far (fraction of H) in front of the legs' mid-depth. On the
+#: eight library bodies the first hit there is within 2 mm of, or below, the one at
+#: mid-depth; on a synthetic turntable reconstruction of dev_f_curvy (Poisson webbing
+#: between the thighs) mid-depth was 32 mm low and 0.03 H in front 2 mm low.
+CROTCH_FRONT = 0.03
+
 #: Knee cue's stand-in when a leg shows no calf: its typical place in the library (the
 #: median over the six calibration bodies of the S cue's fraction of ankle -> crotch).
 KNEE_S_FALLBACK = 0.595
@@ -419,32 +427,32 @@ CALIBRATION = {
     "FOOT_Y": 0.0163,      # metatarsal heads above the sole, fraction of H
     "FOOT_ALONG": 0.7742,  # metatarsal heads from the heel, fraction of foot length
     "FOOT_MED": -0.0106,   # ... toward the midline of the foot's outline, fraction of width
-    "HIP_Y": 0.1466,       # hip joints' height: this fraction of H ...
-    "HIP_C": 0.8002,       # ... plus this fraction of the crotch's height
-    "HIP_X": 0.6143,       # hip joints from the pelvis centre, fraction of its half-width
-    "HIP_Z": 0.4429,       # hip joints in the pelvis loop's depth
-    "KNEE_Y": 0.2367,      # knee above the ankle: this fraction of ankle -> crotch for a
+    "HIP_Y": 0.1324,       # hip joints' height: this fraction of H ...
+    "HIP_C": 0.8288,       # ... plus this fraction of the crotch's height
+    "HIP_X": 0.6139,       # hip joints from the pelvis centre, fraction of its half-width
+    "HIP_Z": 0.4430,       # hip joints in the pelvis loop's depth
+    "KNEE_Y": 0.2350,      # knee above the ankle: this fraction of ankle -> crotch for a
                            # REF_HEIGHT body ...
-    "KNEE_YH": -0.3099,    # ... changed by this per unit of H / REF_HEIGHT - 1 (allometry:
+    "KNEE_YH": -0.3090,    # ... changed by this per unit of H / REF_HEIGHT - 1 (allometry:
                            # in the library, short bodies have relatively short thighs) ...
-    "KNEE_S": 0.5760,      # ... plus this fraction of ankle -> the leg's sagittal S cue
-    "KNEE_DZ": 0.0675,     # knee ahead of the leg's centroid, leg radii
-    "HC_Y": 0.2309,        # HipCenter's height: this fraction of H ...
-    "HC_C": 0.6393,        # ... plus this fraction of the crotch's height
-    "HC_Z": 0.4698,        # HipCenter in the pelvis loop's depth
-    "SC_Y": 0.6372,        # ShoulderCenter's height: this fraction of H ...
-    "SC_C": 0.4520,        # ... plus this fraction of the crotch's height
-    "SC_Z": 0.3606,        # ShoulderCenter in the midline's depth there
-    "SP_Y": 0.4793,        # Spine's height: this fraction of H ...
-    "SP_C": 0.4001,        # ... plus this fraction of the crotch's height
+    "KNEE_S": 0.5784,      # ... plus this fraction of ankle -> the leg's sagittal S cue
+    "KNEE_DZ": 0.0671,     # knee ahead of the leg's centroid, leg radii
+    "HC_Y": 0.2239,        # HipCenter's height: this fraction of H ...
+    "HC_C": 0.6532,        # ... plus this fraction of the crotch's height
+    "HC_Z": 0.4697,        # HipCenter in the pelvis loop's depth
+    "SC_Y": 0.6358,        # ShoulderCenter's height: this fraction of H ...
+    "SC_C": 0.4545,        # ... plus this fraction of the crotch's height
+    "SC_Z": 0.3610,        # ShoulderCenter in the midline's depth there
+    "SP_Y": 0.4725,        # Spine's height: this fraction of H ...
+    "SP_C": 0.4141,        # ... plus this fraction of the crotch's height
     "SP_Z": 0.2294,        # Spine in the midline's depth there
     "HEAD_Y": 0.0687,      # Head below the head top, fraction of H
     "HEAD_Z": 0.5065,      # Head in the head's depth
-    "WR_T": 0.5653,        # wrist from the finger tip: fraction of the arm's length
-    "WR_TH": -0.1498,      # ... plus this fraction of H
-    "EL_TN": 0.3212,       # elbow from the finger tip: this many times the narrowest
+    "WR_T": 0.5669,        # wrist from the finger tip: fraction of the arm's length
+    "WR_TH": -0.1505,      # ... plus this fraction of H
+    "EL_TN": 0.3177,       # elbow from the finger tip: this many times the narrowest
                            # loop's distance (the wrist's narrowing) ...
-    "EL_TE": 0.5599,       # ... plus this fraction of the arm's trace (tip -> armpit)
+    "EL_TE": 0.5609,       # ... plus this fraction of the arm's trace (tip -> armpit)
     "SH_TE": 0.7829,       # shoulder from the finger tip: this fraction of the trace ...
     "SH_TH": 0.1104,       # ... plus this fraction of H, along the upper arm's axis
     "SH_UP": -0.1920,      # shoulder above the axis (across it, toward up), upper-arm radii
@@ -531,13 +539,20 @@ def _measure(m: "_Mesh", H: float, notes: list, report: dict,
     if min(len(prof[1]), len(prof[-1])) < 20:
         raise DepthPoseError("could not find two separate legs in the body mesh; the rig "
                              "needs the standard pose (standing, feet apart)")
-    # crotch: the first surface above the knees on the midline between the legs
+    # crotch: the first surface above the knees on the midline between the legs, the
+    # highest of vertical rays from the legs' mid-depth to CROTCH_FRONT H in front of it
+    # (a reconstruction webs the narrow gap between the thighs at mid-depth; a little
+    # in front the gap is open, and on a true body the crotch there is no higher)
     zmid = 0.5 * (np.median(prof[1][:, 3]) + np.median(prof[-1][:, 3]))
-    hits = m.hits(np.array([0.0, 0.0, zmid]), np.array([0.0, 1.0, 0.0]))
-    hits = hits[hits > 0.35 * H]
+    firsts = []
+    for dz in np.linspace(0.0, CROTCH_FRONT, 4) * H:
+        hits = m.hits(np.array([0.0, 0.0, zmid + dz]), np.array([0.0, 1.0, 0.0]))
+        hits = hits[hits > 0.35 * H]
+        if len(hits):
+            firsts.append(float(hits[0]))
     sep_top = min(prof[1][:, 0].max(), prof[-1][:, 0].max())
-    crotch = float(hits[0]) if len(hits) else sep_top
-    if not len(hits):
+    crotch = max(firsts) if firsts else sep_top
+    if not firsts:
         notes.append("no surface found between the legs; crotch at the legs' merging")
     report["crotch_height_m"] = crotch
     # trunk: above the crotch, the loop spanning the midline (else the nearest to it)

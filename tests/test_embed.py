@@ -31,7 +31,7 @@ from depth_pose.core.synth import TrackerModel, synthetic_body, tracker_bias, tr
 BUILDS = [(1, 1.75, 0.5, "male"), (2, 1.60, 0.05, "female"), (3, 1.92, 0.95, "male"),
           (4, 1.65, 0.9, "female")]
 #: Synthetic bodies (definition gap, see above): measured with the library calibration
-#: mean 18-39 mm, max 44-75 mm over the four builds, with or without tracker or noise.
+#: mean 18-39 mm, max 46-75 mm over the four builds, with or without tracker or noise.
 MEAN_BAR, MAX_BAR = 0.045, 0.090
 #: Real anatomy (held-out library bodies), the issue's bar.
 LIB_MEAN_BAR, LIB_MAX_BAR = 0.015, 0.040
@@ -110,9 +110,9 @@ CASES = [(k, t, False) for k in range(len(BUILDS)) for t in ("synth", "none")] +
 
 @pytest.mark.parametrize("k,tracker,noisy", CASES)
 def test_embedding_bar(k, tracker, noisy):
-    """Synthetic bodies, library calibration. Measured (mm, mean/max): 27.3/51.1,
-    17.8/44.3, 39.4/75.3, 30.5/61.3 on the clean meshes, with or without tracker;
-    18.0/45.3, 39.3/74.5 on the noisy ones (before the recalibration on real anatomy:
+    """Synthetic bodies, library calibration. Measured (mm, mean/max): 27.0/51.1,
+    17.8/46.2, 38.5/75.3, 29.9/61.3 on the clean meshes, with or without tracker;
+    18.0/46.8, 38.7/74.5 on the noisy ones (before the recalibration on real anatomy:
     3.8-7.2 / 8.6-12.2, the constants then fitted on these same bodies). Bar 45/90: a
     gross failure (a wrong cue, a flipped side) breaks it, the definition gap does not."""
     body = subject(k)[0]
@@ -246,7 +246,7 @@ def _report(label, e):
 @pytest.mark.parametrize("name", ["dev_teen", "dev_m_elder"])
 def test_held_out_library_body(name):
     """Standard-pose mesh of a body the constants never saw. Measured (mm, mean/max):
-    dev_teen 9.6/19.2 (knees), dev_m_elder 12.3/30.0 (hips)."""
+    dev_teen 9.6/19.0 (knees), dev_m_elder 12.4/30.2 (hips)."""
     v, f, truth = library(name)
     e = np.linalg.norm(embed_skeleton(v, f).joints - truth, axis=1)
     worst = _report(name, e)
@@ -257,7 +257,7 @@ def test_held_out_library_body(name):
 def test_held_out_library_body_reconstructed():
     """A proxy of the turntable reconstruction of dev_teen (dense noisy samples, no
     soles, Poisson, decimated to 10k vertices; core/body_library.py): the same bar.
-    Measured (mm, mean/max): 8.8/18.9 (the bench's 300k samples: 8.6/18.7)."""
+    Measured (mm, mean/max): 8.8/18.8 (the bench's 300k samples: 8.7/18.5)."""
     v, f = library_proxy("dev_teen")
     truth = library("dev_teen")[2]
     e = np.linalg.norm(embed_skeleton(v, f).joints - truth, axis=1)
