@@ -385,11 +385,10 @@ def body_frame(vertices: np.ndarray, faces: np.ndarray, tracker: np.ndarray | No
 # local depth or width, of a limb's radius). The coefficients were fitted by least
 # squares over real anatomy (see CALIBRATION); fit_calibration() refits them.
 
-#: Drillis-Contini (1966) segment lengths as fractions of body height, used only when
-#: the mesh cannot be read (the arm fallback from the tracker, the start of a refit).
+#: Drillis-Contini (1966) proportions (fractions of body height) where the mesh gives
+#: no cue: the ankle's height for the cuts that read the legs before any joint is
+#: placed, and the hand's length when the wrist shows no narrowing.
 ANKLE_HEIGHT = 0.039          # sole to ankle joint centre
-UPPER_ARM = 0.186             # shoulder to elbow
-FOREARM = 0.146               # elbow to wrist
 HAND = 0.108                  # wrist to finger tip
 
 #: Heights (fractions of H) of the cuts that read the feet: the foot's outline at the
@@ -416,7 +415,8 @@ REF_HEIGHT = 1.75
 #: (dev_f_curvy, dev_f_petite, dev_f_tall_thin, dev_m_lanky, dev_m_short_heavy,
 #: dev_m_tall_athletic; joint centres from anny's skeleton, /work/shared/bodies/README.md),
 #: with dev_teen and dev_m_elder held out. Refit: bench/bench_embed.py --calibrate.
-#: Fit of 2026-12-15 (see the bench's output for the held-out and leave-one-out errors).
+#: Fit of 2026-12-15. Held out (mm, mean/max): dev_teen 9.6/19.0, dev_m_elder 12.4/30.2;
+#: leave-one-body-out over all eight (refit on seven): mean 9.3-14.2, max 18.2-38.4.
 #: Names: *_Y heights, *_Z depths (0 at the back, 1 at the front of the local loop),
 #: *_X widths (fraction of the half-width), *_T positions along the arm (fraction of the
 #: arm's length from the finger tip to where its axis leaves the shoulder), SH_* in
