@@ -69,6 +69,8 @@ def main():
             print(f"{name}: {len(v)} vertices, embed {secs[name]:.2f} s; notes {notes}")
     cal = [n for n in true if n not in HELD_OUT]
     if a.calibrate:
+        if len(cal) < 4:
+            raise SystemExit(f"--calibrate needs at least 4 bodies besides {HELD_OUT}")
         C = E.fit_calibration([true[n] for n in cal])
         print(f"coefficients fitted on the true meshes of {', '.join(cal)} "
               f"({time.strftime('%Y-%m-%d')}):")
@@ -76,18 +78,26 @@ def main():
             print(f'    "{k}": {x:.4f},')
     else:
         C = E.CALIBRATION
+    source = (f"refit on {len(cal)} bodies" if a.calibrate else
+              "CALIBRATION (fitted on the six library bodies other than " + ", ".join(HELD_OUT)
+              + ")")
     short = " ".join(f"{n[:7]:>7s}" for n in sk.JOINT_NAMES)
     for label, data in (("true mesh", true), ("proxy-reconstructed mesh", proxy)):
         if not data:
             continue
-        print(f"\n== {label}, constants fitted on {len(cal)} bodies; per joint (mm):")
+        print(f"\n== {label}, constants: {source}; per joint (mm):")
         print(f"{'':20s} {'':36s}{short}")
-        for group, names in (("calibration", cal), ("held out", [n for n in data
-                                                               if n not in cal])):
+        for group, names in (("calibration bodies", cal),
+                             ("held out", [n for n in data if n not in cal])):
             print(f"-- {group}")
             for n in names:
                 e = _errors(*data[n], C)
                 print(_line(n, e, " " + " ".join(f"{x:7.0f}" for x in e)))
+    print(f"\nseconds per embedding (true mesh): mean {np.mean(list(secs.values())):.2f}, "
+          f"max {max(secs.values()):.2f}")
+    if len(true) < 4:
+        print("\n(leave-one-body-out needs at least 4 bodies; skipped)")
+        return
     print("\n== leave-one-body-out: refit on the other bodies' true meshes, test on this one")
     for n in true:
         Cn = E.fit_calibration([true[m] for m in true if m != n], start=C)
@@ -98,8 +108,6 @@ def main():
             extra = f"   proxy: mean {ep.mean():5.1f} max {ep.max():5.1f} " \
                     f"{sk.JOINT_NAMES[int(np.argmax(ep))]}"
         print(_line(n, e, extra))
-    print(f"\nseconds per embedding (true mesh): mean {np.mean(list(secs.values())):.2f}, "
-          f"max {max(secs.values()):.2f}")
 
 
 if __name__ == "__main__":
