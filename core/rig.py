@@ -79,8 +79,7 @@ def build_rig(vertices: np.ndarray, faces: np.ndarray, tracker_joints: np.ndarra
 
     v = np.asarray(vertices, dtype=np.float64)
     f = np.asarray(faces, dtype=np.int64)
-    axes = {} if up is None and front is None else {"up": up, "front": front}
-    embedded = embed_skeleton(v, f, tracker_joints, **axes)
+    embedded = embed_skeleton(v, f, tracker_joints, up=up, front=front)
     joints = embedded.joints
     w = compute_weights(v, f, joints, weights, max_influences)
     frame_axes = embedded.frame.axes                  # rows: left, up, forward

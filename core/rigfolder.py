@@ -362,9 +362,7 @@ def rig_from_mesh(body: BodyMesh, up: np.ndarray, front: np.ndarray, weights: st
     from .reconstruct import mesh_checks
     from .rig import compute_weights
 
-    import inspect  # MERGE: drop once embed_skeleton takes up/front
-    axes = {"up": CAMERA_UP, "front": CAMERA_FRONT} \
-        if "up" in inspect.signature(embed_skeleton).parameters else {}
+    axes = {"up": CAMERA_UP, "front": CAMERA_FRONT}
     R = _frame_rotation(up, front)
     v = body.vertices @ R.T                       # facing the camera, head up (-y)
     notes = list(body.notes)
