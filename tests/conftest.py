@@ -178,6 +178,33 @@ def synth_capture(tmp_path_factory):
                                          pose_frames=SYNTH_POSES)
 
 
+#: A held-out library body (tests/data/bodies: never used to calibrate any constant),
+#: the subject of the end-to-end tests: its joints are real anatomy's.
+LIBRARY_BODY = Path(__file__).parent / "data" / "bodies" / "dev_teen.npz"
+LIBRARY_TURNTABLE = 16
+LIBRARY_POSES = 7          # the body's 7 poses besides the standard one
+
+
+@pytest.fixture(scope="session")
+def library_capture(tmp_path_factory):
+    """(capture folder, truth folder) of a synthetic capture of the held-out library body
+    dev_teen: 16 turntable + 7 pose frames in the default room, Kinect v2 (about 10 s)."""
+    from depth_pose.core import synth
+
+    root = tmp_path_factory.mktemp("library")
+    return synth.write_synthetic_capture(root / "cap", seed=SYNTH_SEED, body=LIBRARY_BODY,
+                                         turntable_frames=LIBRARY_TURNTABLE,
+                                         pose_frames=LIBRARY_POSES)
+
+
+@pytest.fixture(scope="session")
+def library_truth(library_capture):
+    """synth.Truth of ``library_capture``."""
+    from depth_pose.core import synth
+
+    return synth.read_truth(library_capture[1])
+
+
 @pytest.fixture(scope="session")
 def synth_truth(synth_capture):
     """synth.Truth of ``synth_capture`` (true mesh, weights, joints, poses; metres)."""
