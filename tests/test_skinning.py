@@ -1,8 +1,11 @@
 """Skinning weights and LBS (core/skinning.py, core/rig.py) against the synthetic truth.
 
-The weight bar: the rig built from the ~10k-vertex body (embedded joints + our
-weights), posed with the true joint rotations, against the true posed mesh (the
-generator's own weights and true joints), vertex by vertex.
+The weight bar: our weights computed on the ~10k-vertex body for its true joints,
+posed with the true joint rotations, against the true posed mesh (the generator's own
+weights and joints), vertex by vertex. The joints are the generator's, not embedded:
+the embedding targets real anatomy (tests/test_embed.py measures it on the body
+library), whose joint centres the generator does not follow, so embedded joints here
+would measure that convention gap rather than the weights.
 """
 from __future__ import annotations
 
@@ -14,7 +17,7 @@ import scipy.sparse as sp
 
 from depth_pose.core import skeleton as sk
 from depth_pose.core import skinning
-from depth_pose.core.rig import build_rig
+from depth_pose.core.rig import Rig, compute_weights
 from depth_pose.core.synth import synthetic_body
 from depth_pose.core.synth_body import linear_blend_skin, make_body, skinning_weights
 from depth_pose.core.synth_poses import build_pose, to_camera_axes
@@ -48,8 +51,10 @@ def subject(name):
 
 @functools.lru_cache(maxsize=None)
 def rig(name, kind):
+    """Our weights (``kind``) on the body's true joints, as a Rig."""
     body, v, f, _ = subject(name)
-    return build_rig(v, f, None, weights=kind)
+    return Rig(rest_vertices=v, faces=f, rest_joints=body.joints,
+               weights=compute_weights(v, f, body.joints, kind))
 
 
 def _pose(body, name):
@@ -84,19 +89,19 @@ def pose_error(name, kind, pose_name):
     return np.linalg.norm(ours - truth, axis=1), surface_distance(ours, truth, f)
 
 
-# Measured (bone heat; joint contour within 1 mm of it): mean surface distance 1.4-4.1 mm
-# (thin female) and 3.4-6.2 mm (heavy male, squat worst); mean vertex distance 3.3-10.1
-# and 6.8-15.9 mm. About 4-6 mm of the vertex distance is the embedded joints' own error
-# (the true weights on our joints give that much); the rest is bone heat being smoother
-# than the generator's inverse-distance^6 weights, which also drag the torso's side up
-# with a raised arm (no visibility test): the 15-30 cm maxima sit there. The tolerances
-# keep ~30% margin over the worst pose: the rig's modelling error stays well under the
-# ~1-1.5 cm RMSE the paper's fit reaches, so it is not what limits a fit.
+# Measured on the true joints (joint contour within 1 mm of bone heat): mean surface
+# distance 0.9-2.4 mm (thin female) and 1.3-4.7 mm (heavy male, squat worst); mean vertex
+# distance 2.5-7.3 and 4.1-13.3 mm, averaged over the poses 4.1 and 7.0 mm (heavy male).
+# The difference is bone heat being smoother than the generator's inverse-distance^6
+# weights, which also drag the torso's side up with a raised arm (no visibility test):
+# the 15-30 cm maxima sit there. The tolerances keep ~30% margin over the worst pose:
+# the rig's modelling error stays well under the ~1-1.5 cm RMSE the paper's fit
+# reaches, so it is not what limits a fit.
 # SURFACE_TOL bounds the mean surface distance per pose, VERTEX_TOL the mean
 # vertex-to-vertex distance per pose, VERTEX_ALL_TOL its average over the poses.
-SURFACE_TOL = 0.008
-VERTEX_TOL = 0.020
-VERTEX_ALL_TOL = 0.013
+SURFACE_TOL = 0.006
+VERTEX_TOL = 0.017
+VERTEX_ALL_TOL = 0.009
 
 
 @pytest.mark.parametrize("kind", ["bone_heat", "joint_contour"])
