@@ -13,7 +13,7 @@ only by :func:`fit_background` (imported there). Camera space is OpenCV, metres.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from functools import lru_cache
 
 import numpy as np
@@ -22,27 +22,59 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 
 from .capture import Intrinsics
+from .depth_noise import DepthNoise, default_noise, estimate_noise
 from .errors import DepthPoseError
 
 
 class NoPersonError(DepthPoseError):
-    """A frame in which no person-sized cluster is left after cleaning."""
+    """A frame in which nothing person-like is left after cleaning."""
 
 
 @dataclass(frozen=True)
 class CleanSettings:
-    """Cleaning parameters. Distances in metres, angles in degrees.
+    """Cleaning parameters, the one place for them. Distances in metres, angles in
+    degrees; "sigma" is the capture's axial depth noise at the pixel's depth
+    (core.depth_noise), so thresholds hold for a 2 mm and a 2 cm sensor alike.
 
     depth_min/depth_max: range cut (None: the capture's intrinsics).
-    plane_distance: RANSAC inlier distance, and how far above a plane points are cut.
-    max_planes: planes (floor, walls) looked for; a plane must hold min_plane_fraction
-      of the points and span min_plane_extent (std of its inliers along its 2nd axis).
-    grazing_deg: neighbouring pixels are continuous (same surface) when their depth
-      step is below jump_abs + tan(grazing_deg) * pixel footprint (depth / focal).
+    plane_k: a plane's inlier band is plane_k sigma(z) either side (3 sigma keeps 99.7%
+      of a Gaussian surface's readings; a quantised Kinect v1 plane spans +-1.7 sigma),
+      and never under plane_distance (1.5 cm: soles, socks and the mixed pixels where a
+      foot meets the floor).
+    max_planes: planes (floor, walls, doors, cabinet fronts) looked for; a plane must hold
+      min_plane_fraction of the background points, span min_plane_extent (std of its
+      inliers along its 2nd axis, 0.3 m: a uniform strip 1 m wide) and hide nothing: at
+      most max_behind of the readings inside its image footprint may lie behind it (a
+      plane through a row of people has the room behind it; a wall does not).
+    floor_cone_deg: the floor's normal lies within this of "up" (the tracker's, else the
+      image's): 60 degrees holds a camera pitched 45 degrees down and rolled 30.
+    grazing_deg, jump_abs, jump_k: neighbouring pixels are continuous (same surface) when
+      their depth step is below jump_abs + tan(grazing_deg) * pixel footprint
+      (depth / focal) + jump_k sqrt(2) sigma (the noise of a difference of two readings).
     min_neighbours: a pixel with fewer continuous 8-neighbours is an outlier.
-    min_person_area: smallest person cluster, m^2 of visible surface.
+    min_person_area: smallest candidate, m^2 of visible surface (a child's head and
+      shoulders seen at 4 m is about 0.06 m^2).
     attach_distance: clusters that touch in the image with a depth gap below this
       are one object (a head above a shoulder seen side-on, split by a depth jump).
+    static_k: a pixel of a candidate is static background when the capture's static
+      depth there is within static_k sigma of the frame's.
+    Person plausibility (anthropometry: adult stature 1.45-2.05 m, 1st-99th percentile,
+      a child or a squat from 0.5 m; biacromial breadth 0.32-0.46 m, a T-pose's arm span
+      about the stature; see :func:`person_plausibility` for the terms):
+      person_height (lo, hi): m along the floor normal the body spans; below/above
+      these the height term falls linearly to 0 over person_height_ramp.
+      person_width: P5-P95 horizontal extent (m) where the width term starts to fall,
+      reaching 0 at person_width_max (a T-pose measures about 1.2 m, see bench_clean).
+      floor_gap: the lowest point may float this far above the floor (a foot raised).
+      planar_relief: (lo, hi) m, a candidate whose relief (s.d. off its best plane, noise
+      removed) is under lo is a slab; a person's is over 2 cm seen from any side (see
+      bench_clean's calibration table).
+      strip_aspect: a candidate at the left/right image border taller than this many
+      times its width is a strip (a curtain, a door edge), not a person.
+      min_score: a candidate scoring below this is not a person.
+    skeleton_trim: with a tracker skeleton, pixels farther than this from every bone
+      are dropped (a chair or a box touching the legs; a hand reaches about 0.2 m from
+      the wrist joint, loose clothes and hair 0.1 m more).
     hole_max_pixels: holes of missing readings up to this size are filled.
     sample_fraction: share of points kept by curvature-adaptive sampling (paper: 5%).
     sample_flat_weight: sampling weight of a flat point relative to a point of mean
@@ -53,14 +85,28 @@ class CleanSettings:
     depth_min: float | None = None
     depth_max: float | None = None
     plane_distance: float = 0.015
-    max_planes: int = 3
-    min_plane_fraction: float = 0.05
+    plane_k: float = 3.0
+    max_planes: int = 6
+    min_plane_fraction: float = 0.03
     min_plane_extent: float = 0.3
+    max_behind: float = 0.1
+    floor_cone_deg: float = 60.0
     grazing_deg: float = 80.0
     jump_abs: float = 0.01
+    jump_k: float = 3.0
     min_neighbours: int = 3
     min_person_area: float = 0.05
     attach_distance: float = 0.15
+    static_k: float = 3.0
+    person_height: tuple = (0.5, 2.3)
+    person_height_ramp: float = 0.3
+    person_width: float = 1.2
+    person_width_max: float = 2.0
+    floor_gap: float = 0.25
+    planar_relief: tuple = (0.005, 0.015)
+    strip_aspect: float = 6.0
+    min_score: float = 0.05
+    skeleton_trim: float = 0.35
     hole_max_pixels: int = 64
     sample_fraction: float = 0.05
     sample_flat_weight: float = 0.3
@@ -68,13 +114,24 @@ class CleanSettings:
     seed: int = 0
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class Background:
-    """Static planes of the scene. planes (P, 4): unit normal n and d, n.x + d = 0,
-    signed distance n.x + d > 0 on the camera's side. floor: index into planes or None."""
+    """What stays of a static camera's scene, found once per capture.
+
+    planes (P, 4): unit normal n and d, n.x + d = 0, signed distance n.x + d > 0 on the
+    camera's side. floor: index into planes or None. regions: (P, H, W) bool or None,
+    the pixels where each plane was seen (walls are removed only there, so a person
+    standing where a wall's infinite plane would pass is not cut). noise: the capture's
+    :class:`DepthNoise` (None: the sensor model of the intrinsics). static: (H, W)
+    float32 m, the depth of pixels that stayed put over the capture's frames (0 where
+    unknown or something moved), or None.
+    """
 
     planes: np.ndarray
     floor: int | None = None
+    regions: np.ndarray | None = None
+    noise: DepthNoise | None = None
+    static: np.ndarray | None = None
 
     @property
     def floor_plane(self) -> np.ndarray | None:
@@ -95,6 +152,7 @@ class CleanFrame:
     camera; curvature (N,) normal variation in [0, 1]; triangles (T, 3) int32 into
     points, facing the camera; sample (K,) int64 indices of the curvature-adaptive
     sample. touches_border: the person reaches the image border (may be cut off).
+    score: the kept candidate's plausibility (:func:`person_plausibility`), in (0, 1].
     """
 
     mask: np.ndarray
@@ -107,6 +165,7 @@ class CleanFrame:
     sample: np.ndarray
     touches_border: bool = False
     notes: tuple[str, ...] = field(default_factory=tuple)
+    score: float = 1.0
 
     @property
     def sample_points(self) -> np.ndarray:
@@ -133,10 +192,26 @@ def back_project_grid(depth: np.ndarray, intrinsics: Intrinsics) -> np.ndarray:
     return _rays(intrinsics) * depth[..., None]
 
 
-def jump_threshold(depth: np.ndarray, intrinsics: Intrinsics, settings: CleanSettings) -> np.ndarray:
+def noise_of(background: Background | None, intrinsics: Intrinsics) -> DepthNoise:
+    """The capture's depth noise: the background's estimate, else the sensor model."""
+    if background is not None and background.noise is not None:
+        return background.noise
+    return default_noise(intrinsics)
+
+
+def jump_threshold(depth: np.ndarray, intrinsics: Intrinsics, settings: CleanSettings,
+                   noise: DepthNoise | None = None) -> np.ndarray:
     """Largest depth step (m) between continuous neighbouring pixels at this depth."""
     focal = min(intrinsics.fx, intrinsics.fy)
-    return settings.jump_abs + np.tan(np.radians(settings.grazing_deg)) * depth / focal
+    noise = default_noise(intrinsics) if noise is None else noise
+    return (settings.jump_abs + np.tan(np.radians(settings.grazing_deg)) * depth / focal
+            + settings.jump_k * np.sqrt(2.0) * noise.sigma(depth))
+
+
+def plane_band(depth, noise: DepthNoise, settings: CleanSettings):
+    """Half-thickness (m) of a plane's inlier band at depth (m): plane_k sigma(z), at
+    least plane_distance."""
+    return np.maximum(settings.plane_distance, settings.plane_k * noise.sigma(depth))
 
 
 def range_cut(depth: np.ndarray, intrinsics: Intrinsics, settings: CleanSettings) -> np.ndarray:
@@ -146,52 +221,126 @@ def range_cut(depth: np.ndarray, intrinsics: Intrinsics, settings: CleanSettings
     return np.isfinite(depth) & (depth >= lo) & (depth <= hi)
 
 
+def skeleton_up(skeleton) -> np.ndarray | None:
+    """(3,) unit "up" of a standing tracker skeleton (18, 3) m (ankles or hips to head
+    and shoulders), or None when too few joints are tracked."""
+    from .skeleton import JOINT_INDEX as J
+
+    if skeleton is None:
+        return None
+    s = np.asarray(skeleton, dtype=np.float64)
+    top = [s[J[n]] for n in ("Head", "ShoulderCenter") if np.isfinite(s[J[n]]).all()]
+    low = [s[J[n]] for n in ("AnkleLeft", "AnkleRight") if np.isfinite(s[J[n]]).all()] or \
+        [s[J[n]] for n in ("HipLeft", "HipRight", "HipCenter") if np.isfinite(s[J[n]]).all()]
+    if not top or not low:
+        return None
+    v = np.mean(top, axis=0) - np.mean(low, axis=0)
+    n = np.linalg.norm(v)
+    return v / n if n > 0.2 else None
+
+
 def fit_background(depths, intrinsics: Intrinsics, settings: CleanSettings = CleanSettings(),
-                   stride: int = 3) -> Background:
-    """Fit the floor and wall planes once for a static camera.
+                   stride: int = 3, up: np.ndarray | None = None,
+                   noise: DepthNoise | None = None) -> Background:
+    """Find a static camera's background once per capture: depth noise, planes, floor,
+    static depth.
 
     depths: a few (H, W) frames in metres (the person moves between them, so their
-    per-pixel maximum shows more background). Planes are found by open3d RANSAC,
-    largest first, on every ``stride``-th pixel, refitted by least squares on their
-    inliers, and kept only if large (``min_plane_fraction``, ``min_plane_extent``)
-    so the person's back or a chair seat is never taken for a wall.
+    per-pixel maximum shows more background). up: (3,) a hint of the upward vertical in
+    camera space (e.g. :func:`skeleton_up` of a tracker skeleton); None: image up.
+    noise: the depth noise (None: estimated from the frames, :func:`estimate_noise`).
+
+    Planes are found by open3d RANSAC, largest first, on every ``stride``-th pixel, with
+    a band of plane_k sigma at the remaining points' median depth, refitted by least
+    squares on the inliers of the per-point band, and kept only if large, extended and
+    hiding nothing (see :class:`CleanSettings`), so a person's back, a chair seat or a
+    row of people is never taken for a wall. The floor is the plane within
+    floor_cone_deg of up that most points stand above.
     """
     import open3d as o3d
 
+    depths = [np.asarray(d, dtype=np.float32) for d in depths]
+    if noise is None:
+        noise = estimate_noise(depths, intrinsics)
     stack = np.stack([np.where(range_cut(d, intrinsics, settings), d, 0) for d in depths])
-    depth = stack.max(axis=0)[::stride, ::stride]
-    pts = (_rays(intrinsics)[::stride, ::stride] * depth[..., None])[depth > 0]
+    static = _static_depth(stack, noise, settings) if len(stack) >= 3 else None
+    full = stack.max(axis=0)
+    depth = full[::stride, ::stride]
+    grid = _rays(intrinsics)[::stride, ::stride] * depth[..., None]
+    on = depth > 0
+    pts = grid[on]
     if len(pts) < 100:
-        return NO_BACKGROUND
+        return Background(np.zeros((0, 4)), noise=noise, static=static)
+    zpts = pts[:, 2]
+    band_all = plane_band(zpts, noise, settings)
     total = len(pts)
-    planes = []
-    rest = pts
-    rng_seed = settings.seed
-    for _ in range(settings.max_planes):
+    planes, inlier_masks = [], []
+    free = np.ones(total, bool)
+    o3d.utility.random.seed(settings.seed)
+    for _ in range(2 * settings.max_planes):        # rejected planes use up tries too
+        if len(planes) == settings.max_planes:
+            break
+        rest = np.flatnonzero(free)
         if len(rest) < max(100, settings.min_plane_fraction * total):
             break
-        cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(rest))
-        o3d.utility.random.seed(rng_seed)
-        (a, b, c, d), inl = cloud.segment_plane(settings.plane_distance, 3, 300, 0.999)
+        q = pts[rest]
+        cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(q))
+        dist = float(plane_band(np.median(q[:, 2]), noise, settings))
+        (a, b, c, d), inl = cloud.segment_plane(dist, 3, 300, 0.999)
         inl = np.asarray(inl)
         if len(inl) < settings.min_plane_fraction * total:
             break
-        plane = _refit_plane(rest[inl], np.array([a, b, c, d]), settings.plane_distance)
-        inside = np.abs(rest @ plane[:3] + plane[3]) < settings.plane_distance
-        q = rest[inside]
-        q = q - q.mean(axis=0)
-        extent = np.sqrt(np.linalg.eigvalsh(q.T @ q / len(q)))  # ascending
-        if extent[1] >= settings.min_plane_extent:
-            planes.append(plane)
-        rest = rest[~inside]
+        plane = _refit_plane(q[inl], np.array([a, b, c, d]), dist)
+        signed = pts @ plane[:3] + plane[3]
+        inside = (np.abs(signed) < band_all) & free
+        free &= ~inside
+        qi = pts[inside]
+        if len(qi) < 3:
+            continue
+        qi = qi - qi.mean(axis=0)
+        extent = np.sqrt(np.linalg.eigvalsh(qi.T @ qi / len(qi)))  # ascending
+        if extent[1] < settings.min_plane_extent:
+            continue
+        mask = np.zeros(on.shape, bool)
+        mask[on] = inside
+        # an opaque background surface hides what is behind it: inside its (closed)
+        # image footprint, hardly any reading lies behind the plane
+        foot = ndimage.binary_closing(mask, iterations=4) | mask
+        behind_grid = np.zeros(on.shape, bool)
+        behind_grid[on] = signed < -3 * band_all
+        if (foot & behind_grid).sum() > settings.max_behind * inside.sum():
+            continue
+        planes.append(plane)
+        inlier_masks.append(mask)
     if not planes:
-        return NO_BACKGROUND
+        return Background(np.zeros((0, 4)), noise=noise, static=static)
     planes = np.array(planes)
-    up = np.array([0.0, -1.0, 0.0])  # OpenCV: image up is -y
-    # the floor is the plane whose normal is nearest to the image's up, if near enough
+    up = np.array([0.0, -1.0, 0.0]) if up is None else np.asarray(up, float) / np.linalg.norm(up)
+    # the floor: within the cone of up, and the plane most points stand above
     cos_up = planes[:, :3] @ up
-    floor = int(np.argmax(cos_up)) if cos_up.max() > np.cos(np.radians(50)) else None
-    return Background(planes=planes, floor=floor)
+    cand = np.flatnonzero(cos_up > np.cos(np.radians(settings.floor_cone_deg)))
+    floor = None
+    if len(cand):
+        above = [(np.sum((pts @ planes[k, :3] + planes[k, 3]) > -band_all), inlier_masks[k].sum())
+                 for k in cand]
+        floor = int(cand[max(range(len(cand)), key=lambda i: above[i])])
+    h, w = full.shape
+    regions = np.zeros((len(planes), h, w), bool)
+    for k, m in enumerate(inlier_masks):
+        big = ndimage.binary_dilation(m, iterations=2)
+        big = np.repeat(np.repeat(big, stride, axis=0), stride, axis=1)[:h, :w]
+        regions[k] = big
+    return Background(planes=planes, floor=floor, regions=regions, noise=noise, static=static)
+
+
+def _static_depth(stack: np.ndarray, noise: DepthNoise, settings: CleanSettings) -> np.ndarray:
+    """(H, W) float32: the depth of pixels read in every frame of ``stack`` (F, H, W),
+    within static_k sigma of one another (the room stays, the person moves); 0 else."""
+    valid = stack > 0
+    zmax = stack.max(axis=0)
+    zmin = np.where(valid, stack, np.inf).min(axis=0)
+    ok = valid.all(axis=0) & (zmax - zmin < settings.static_k * noise.sigma(zmax))
+    return np.where(ok, zmax, 0).astype(np.float32)
 
 
 def _refit_plane(points: np.ndarray, plane: np.ndarray, distance: float) -> np.ndarray:
@@ -210,11 +359,23 @@ def _refit_plane(points: np.ndarray, plane: np.ndarray, distance: float) -> np.n
 
 def remove_planes(depth: np.ndarray, valid: np.ndarray, intrinsics: Intrinsics,
                   background: Background, settings: CleanSettings) -> np.ndarray:
-    """(H, W) bool: valid pixels more than plane_distance on the camera side of every plane."""
+    """(H, W) bool: valid pixels off the background planes.
+
+    Below the floor and within its band go everywhere; a wall's band goes only inside
+    the region where the wall was seen (``background.regions``), so nobody standing in
+    line with a wall's plane is cut.
+    """
     keep = valid.copy()
-    for n_d in background.planes:
+    if len(background.planes) == 0:
+        return keep
+    band = plane_band(depth, noise_of(background, intrinsics), settings).astype(np.float32)
+    for k, n_d in enumerate(background.planes):
         signed = _ray_dot(intrinsics, tuple(n_d[:3])) * depth + n_d[3]
-        keep &= signed > settings.plane_distance
+        if k == background.floor or background.regions is None:
+            keep &= signed > band
+        else:
+            keep &= ~(background.regions[k] & (np.abs(signed) < band)) & \
+                ~(background.regions[k] & (signed < 0))
     return keep
 
 
@@ -293,25 +454,161 @@ def group_clusters(depth: np.ndarray, labels: np.ndarray, count: int, gap: float
     return out, int(n)
 
 
+def _ramp(x, lo, hi):
+    """0 at x <= lo, 1 at x >= hi, linear between."""
+    return float(np.clip((x - lo) / max(hi - lo, 1e-9), 0.0, 1.0))
+
+
+@dataclass(frozen=True)
+class Plausibility:
+    """How person-like a set of points is. Lengths in metres.
+
+    height: extent along up (P1-P99); width: horizontal extent (P5-P95, widest
+    direction); thickness: s.d. along the flattest axis; extent: s.d. along the 2nd;
+    floor_gap: lowest point (P1) above the floor (None: no floor, or the feet are out of
+    view); terms: name -> factor in [0, 1]; score: their product; reason: why the
+    points are not a person ("" when they are).
+    """
+
+    height: float
+    width: float
+    thickness: float
+    extent: float
+    floor_gap: float | None
+    terms: dict
+    score: float
+    reason: str
+
+    @property
+    def ok(self) -> bool:
+        return self.reason == ""
+
+    def describe(self) -> str:
+        s = f"{self.height:.2f} m tall, {self.width:.2f} m wide"
+        if self.floor_gap is not None:
+            s += f", lowest point {self.floor_gap:.2f} m above the floor"
+        return s
+
+
+def person_plausibility(points: np.ndarray, floor_plane: np.ndarray | None = None,
+                        up: np.ndarray | None = None, noise: DepthNoise | None = None,
+                        settings: CleanSettings = CleanSettings(), cut_off: bool = False,
+                        side_strip: bool = False) -> Plausibility:
+    """Is a set of points (N, 3) m, camera space, a plausible person?
+
+    floor_plane: (4,) n, d with n up (the capture's floor) or None; up: (3,) the upward
+    vertical when there is no floor (default image up, -y). noise: the depth noise (the
+    planarity test is relative to it; default Kinect v1, the noisier). cut_off: the
+    points reach the image's top or bottom (a body partly out of view may look short,
+    its feet may not show). side_strip: they reach the left or right border.
+
+    Terms (each in [0, 1], multiplied): height (person_height with a linear ramp; a
+    cut-off body may be as short as a head and shoulders, 0.25 m), width, planar (from the relief, the
+    s.d. along the flattest axis with the depth noise taken out in quadrature: 0 up to
+    planar_relief[0], 1 from planar_relief[1]),
+    floor (1 within floor_gap of the floor, falling to 0.25 at 3 floor_gap: floating
+    things are shelves and door lintels), strip (0.15 for a thin tall candidate at a
+    side border). A term at 0 is a hard rejection, and the reason names it.
+    """
+    from .depth_noise import KINECT_V1_NOISE
+
+    s = settings
+    noise = KINECT_V1_NOISE if noise is None else noise
+    q = np.asarray(points, dtype=np.float64)
+    if len(q) > 3000:
+        q = q[:: len(q) // 3000]
+    if len(q) < 10:
+        return Plausibility(0, 0, 0, 0, None, {}, 0.0, "fewer than 10 points")
+    if floor_plane is not None:
+        up = np.asarray(floor_plane[:3], dtype=np.float64)
+    up = np.array([0.0, -1.0, 0.0]) if up is None else np.asarray(up, dtype=np.float64)
+    up = up / np.linalg.norm(up)
+    hgt = q @ up
+    lo, hi = np.percentile(hgt, [1, 99])
+    height = float(hi - lo)
+    flat = q - np.outer(hgt, up)
+    flat = flat - flat.mean(axis=0)
+    ev, evec = np.linalg.eigh(flat.T @ flat / len(flat))
+    along = flat @ evec[:, 2]
+    w5, w95 = np.percentile(along, [5, 95])
+    width = float(w95 - w5)
+    c = q - q.mean(axis=0)
+    ev3 = np.linalg.eigvalsh(c.T @ c / len(c))
+    thickness, extent = float(np.sqrt(max(ev3[0], 0))), float(np.sqrt(max(ev3[1], 0)))
+    sig = float(noise.sigma(np.median(q[:, 2])))
+    relief = float(np.sqrt(max(thickness ** 2 - sig ** 2, 0.0)))   # thickness beyond noise
+    gap = None
+    if floor_plane is not None and not cut_off:
+        gap = float(np.percentile(q @ floor_plane[:3] + floor_plane[3], 1))
+    h_lo, h_hi = s.person_height
+    h_min = 0.25 if cut_off else h_lo
+    terms = {
+        "height": _ramp(height, h_min - s.person_height_ramp if not cut_off else 0.1, h_min)
+        * (1.0 - _ramp(height, h_hi, h_hi + s.person_height_ramp)),
+        "width": 1.0 - _ramp(width, s.person_width, s.person_width_max),
+        "planar": _ramp(relief, s.planar_relief[0], s.planar_relief[1]) if extent > 0.1 else 1.0,
+        "floor": 1.0 if gap is None else 1.0 - 0.75 * _ramp(gap, s.floor_gap, 3 * s.floor_gap),
+        "strip": 0.15 if side_strip and height > s.strip_aspect * max(width, 1e-3) else 1.0,
+    }
+    score = float(np.prod(list(terms.values())))
+    reason = ""
+    if terms["planar"] == 0.0:
+        reason = f"planar ({1000 * thickness:.0f} mm thick), {width:.1f} m wide, " \
+                 f"{height:.1f} m tall: a wall, a door or a cabinet front?"
+    elif terms["height"] == 0.0:
+        reason = f"{height:.2f} m tall: " + ("taller than a person (a wall, a curtain, a "
+                                             "shelf?)" if height > h_hi else
+                                             "too short for a person (clutter, a box?)")
+    elif terms["width"] == 0.0:
+        reason = f"{width:.1f} m wide: wider than a person (a wall, furniture, people merged?)"
+    return Plausibility(height, width, thickness, extent, gap, terms, score, reason)
+
+
+def is_plausible_person(points: np.ndarray, floor_plane: np.ndarray | None = None,
+                        noise: DepthNoise | None = None, cut_off: bool = False
+                        ) -> tuple[bool, str]:
+    """(ok, reason): whether points (N, 3) m are a plausible person (height, width,
+    not planar; see :func:`person_plausibility`), e.g. a fitted frame's data points.
+    floor_plane (4,) or None; noise: the capture's depth noise (None: the noisier
+    Kinect v1 model, so the planarity test errs toward "person")."""
+    p = person_plausibility(points, floor_plane, noise=noise, cut_off=cut_off)
+    if p.ok and p.score >= CleanSettings().min_score:
+        return True, ""
+    return False, f"the points are not a person: {p.reason or p.describe()}"
+
+
 def select_person(depth: np.ndarray, labels: np.ndarray, count: int, intrinsics: Intrinsics,
                   settings: CleanSettings, prior: np.ndarray | None = None,
                   up: np.ndarray | None = None, rays: np.ndarray | None = None,
                   skeleton: np.ndarray | None = None) -> np.ndarray:
-    """(H, W) bool mask of the person: the non-planar group of clusters (see
-    :func:`group_clusters`) of largest metric area times height.
+    """(H, W) bool mask of the person; see :func:`choose_person` (this drops the notes)."""
+    return choose_person(depth, labels, count, intrinsics, settings, prior, floor, rays,
+                         skeleton, up=up)[0]
 
-    Area of a pixel is depth^2 / (fx fy), so a near chair does not outweigh a far
-    person; height is the group's extent along ``up`` ((3,), the floor normal; image
-    up by default), so a box or chair seen face-on loses to a person seen side-on.
-    ``prior`` ((3,) m, e.g. the last frame's centroid) favours the group near it.
-    ``rays``: (H, W, 3) pixel rays when the arrays are a crop of the image.
-    ``skeleton``: (18, 3) m, a tracker's joints (NaN = absent): groups that lie along
-    its bones and touch the person in 3D join it, so a body the depth splits at a
-    self-occlusion (a squat's torso behind its thighs) stays whole.
+
+def choose_person(depth: np.ndarray, labels: np.ndarray, count: int, intrinsics: Intrinsics,
+                  settings: CleanSettings, prior: np.ndarray | None = None,
+                  floor_plane: np.ndarray | None = None, rays: np.ndarray | None = None,
+                  skeleton: np.ndarray | None = None, noise: DepthNoise | None = None,
+                  static: np.ndarray | None = None, box: tuple | None = None,
+                  up: np.ndarray | None = None):
+    """The person among the grouped clusters (:func:`group_clusters`) of a frame.
+
+    depth, labels: (h, w) of the image or a crop of it (``rays`` (h, w, 3) its pixel
+    rays, ``box`` its (rows, cols) slices in the image); floor_plane (4,) or None.
+    Each candidate (at least min_person_area m^2 of surface) is scored by
+    :func:`person_plausibility` times the cues the capture has:
+    - tracker ``skeleton`` (18, 3) m: 0.1 + 0.9 x the share of its joints within 0.2 m
+      of the candidate (the tracked subject among several people);
+    - ``prior`` (3,) m, where the person was (last frame): 1 / (1 + (d / 0.5 m)^2);
+    - ``static`` (H, W) m, the capture's static depth: 1 - 0.7 x the share of pixels
+      that are static background (a subject who barely moves keeps 0.3);
+    - size: sqrt of the visible area up to 0.3 m^2 (a whole person before a part);
+    - centre: 1 - 0.3 x the horizontal image offset of its centre from the principal
+      point over half the width (of several people, the one in the middle).
+    Returns (mask (h, w) bool, notes, score). Raises NoPersonError saying what was seen
+    when no candidate is person-like.
     """
-    up = np.array([0.0, -1.0, 0.0]) if up is None else np.asarray(up, dtype=np.float64)
-    if prior is None and skeleton is not None and np.isfinite(skeleton).all(axis=1).any():
-        prior = np.nanmean(np.where(np.isfinite(skeleton).all(axis=1)[:, None], skeleton, np.nan), axis=0)
     labels, count = group_clusters(depth, labels, count, settings.attach_distance)
     on = labels >= 0
     lab = labels[on]
@@ -322,28 +619,82 @@ def select_person(depth: np.ndarray, labels: np.ndarray, count: int, intrinsics:
         raise NoPersonError(f"no person in view: the largest object left after removing the "
                             f"floor and walls covers {area.max(initial=0):.3f} m^2 "
                             f"(a person needs {settings.min_person_area} m^2)")
+    h_img, w_img = intrinsics.height, intrinsics.width
+    v_off = 0 if box is None else box[0].start
+    u_off = 0 if box is None else box[1].start
+    vv, uu = np.nonzero(on)
+    vv = vv + v_off
+    uu = uu + u_off
     pts = (_rays(intrinsics) if rays is None else rays)[on] * z[:, None]
-    score = area.copy()
-    for c in cand:
-        q = pts[lab == c]
-        if len(q) > 2000:
-            q = q[:: len(q) // 2000]
-        # a person stands tall: weigh area by the height the group spans
-        hgt = np.percentile(q @ up, [2, 98])
-        score[c] *= max(hgt[1] - hgt[0], 0.05)
-        centre = q.mean(axis=0)
-        q = q - centre
-        ev = np.linalg.eigvalsh(q.T @ q / len(q))
-        # a flat slab (a leftover wall, a table top): thin and wide
-        if np.sqrt(ev[0]) < 0.01 and np.sqrt(ev[1]) > 0.3:
-            score[c] *= 0.05
-        if prior is not None:
-            score[c] /= 1.0 + (np.linalg.norm(centre - prior) / 0.3) ** 2
-    best = int(cand[np.argmax(score[cand])])
-    person = labels == best
+    order = np.argsort(lab, kind="stable")
+    starts = np.searchsorted(lab[order], cand)
+    ends = np.searchsorted(lab[order], cand, side="right")
+    joints = None
     if skeleton is not None:
-        person = _join_along_skeleton(person, labels, count, pts, lab, skeleton, depth)
-    return person
+        sk_ = np.asarray(skeleton, dtype=np.float64)
+        joints = sk_[np.isfinite(sk_).all(axis=1)]
+        if len(joints) < 3:
+            joints = None
+    if joints is not None and prior is None:
+        prior = joints.mean(axis=0)
+    fup = None if floor_plane is None else floor_plane[:3]
+    up_ = fup if fup is not None else (np.array([0.0, -1.0, 0.0]) if up is None else up)
+    results = []
+    for c, s0, s1 in zip(cand, starts, ends):         # a handful of candidates
+        idx = order[s0:s1]
+        step = max(len(idx) // 2000, 1)
+        sub = idx[::step]
+        q = pts[sub]
+        cut = bool((vv[idx].min() == 0) | (vv[idx].max() == h_img - 1))
+        side = bool((uu[idx].min() == 0) | (uu[idx].max() == w_img - 1))
+        p = person_plausibility(q, floor_plane, up_, noise, settings, cut_off=cut,
+                                side_strip=side)
+        cues = {"size": min(1.0, area[c] / 0.3) ** 0.5}
+        cues["centre"] = 1.0 - 0.3 * min(1.0, abs(uu[idx].mean() - intrinsics.cx) / (w_img / 2))
+        if joints is not None:
+            d = np.sqrt(((joints[:, None, :] - q[None, :, :]) ** 2).sum(-1)).min(axis=1)
+            cues["tracker"] = 0.1 + 0.9 * float(np.mean(d < 0.2))
+        elif prior is not None:
+            off = q.mean(axis=0) - prior
+            off = off - (off @ up_) * up_                  # horizontal offset
+            cues["prior"] = 1.0 / (1.0 + (np.linalg.norm(off) / 0.5) ** 2)
+        if static is not None:
+            st = static[vv[sub], uu[sub]]
+            zz = q[:, 2]
+            frac = float(np.mean((st > 0) & (np.abs(st - zz) < settings.static_k * (
+                noise.sigma(zz) if noise is not None else 0.01))))
+            cues["static"] = 1.0 - 0.7 * frac
+        if not p.ok and p.terms.get("planar") == 0.0 and cues.get("tracker", 0) >= 0.5 \
+                and p.terms["height"] > 0 and p.terms["width"] > 0:
+            # the tracker's joints lie in it: flat, but a person's part (a box-like torso)
+            p = replace(p, reason="", score=0.3 * p.score / max(p.terms["planar"], 1e-9)
+                        if p.terms["planar"] > 0 else 0.3 * float(np.prod(
+                            [v for k, v in p.terms.items() if k != "planar"])))
+        score = p.score * float(np.prod(list(cues.values()))) if p.ok else 0.0
+        results.append((score, c, p, cues))
+    best = max(results, key=lambda r: r[0])
+    if best[0] < settings.min_score:
+        big = max(results, key=lambda r: area[r[1]])
+        what = big[2].reason or big[2].describe()
+        raise NoPersonError(f"no person in view: {len(results)} object(s) left after removing "
+                            f"the floor and walls, none person-like; the largest is {what}")
+    score, c, p, cues = best
+    notes = []
+    others = [r for r in results if r[1] != c and r[2].ok and r[2].score >= 0.5
+              and area[r[1]] >= 0.1]
+    if others:
+        if "tracker" in cues:
+            notes.append(f"{len(others)} other people in view: kept the one the tracker "
+                         "skeleton lies in")
+        else:
+            notes.append(f"{len(others) + 1} person-like objects in view: kept the most "
+                         "plausible (tallest whole body standing on the floor, nearest the "
+                         "image centre); a tracker skeleton would pick the subject")
+    if "tracker" in cues and cues["tracker"] < 0.5:
+        notes.append("the tracker skeleton lies mostly outside the kept person")
+    if "static" in cues and cues["static"] < 0.65:
+        notes.append("the kept person hardly moved over the capture (looks like background)")
+    return labels == c, notes, float(score)
 
 
 def _join_along_skeleton(person: np.ndarray, labels: np.ndarray, count: int, pts: np.ndarray,
@@ -548,7 +899,8 @@ def clean_frame(depth: np.ndarray, intrinsics: Intrinsics, background: Backgroun
         raise DepthPoseError(f"depth frame is {w}x{h} but the intrinsics say "
                              f"{intrinsics.width}x{intrinsics.height}")
     if background is None:
-        background = fit_background([depth], intrinsics, settings)
+        background = fit_background([depth], intrinsics, settings, up=skeleton_up(skeleton))
+    noise = noise_of(background, intrinsics)
     raw_valid = np.isfinite(depth) & (depth > 0)
     in_range = range_cut(depth, intrinsics, settings)
     fg0 = remove_planes(depth, in_range, intrinsics, background, settings)
@@ -559,12 +911,26 @@ def clean_frame(depth: np.ndarray, intrinsics: Intrinsics, background: Backgroun
     box = _bbox(fg0, 1, h, w)
     rays = _rays(intrinsics)
     da = depth[box]
-    thr = jump_threshold(da, intrinsics, settings).astype(np.float32)
+    thr = jump_threshold(da, intrinsics, settings, noise).astype(np.float32)
     fg = remove_outliers(da, fg0[box], thr, settings.min_neighbours)
     labels, count = label_clusters(da, fg, thr)
     floor = background.floor_plane
-    person = select_person(da, labels, count, intrinsics, settings, prior,
-                           None if floor is None else floor[:3], rays[box], skeleton)
+    up = skeleton_up(skeleton) if floor is None else None
+    person, notes, score = choose_person(da, labels, count, intrinsics, settings, prior, floor,
+                                         rays[box], skeleton, noise, background.static, box,
+                                         up=up)
+    if skeleton is not None:
+        grouped, gcount = group_clusters(da, labels, count, settings.attach_distance)
+        on = grouped >= 0
+        pts = rays[box][on] * da[on][:, None].astype(np.float64)
+        person = _join_along_skeleton(person, grouped, gcount, pts, grouped[on], skeleton, da)
+        person, trimmed = _trim_to_skeleton(person, da, rays[box], skeleton,
+                                            settings.skeleton_trim)
+        if trimmed:
+            notes.append(f"{trimmed} pixels farther than {settings.skeleton_trim} m from the "
+                         "tracker's bones left out (furniture or clutter touching the person?)")
+        if not person.any():
+            raise NoPersonError("no person in view: nothing is left near the tracker skeleton")
 
     # then on the person's bounding box
     pbox = _bbox(person, max(settings.smooth_radius, 1) + 1, *person.shape)
@@ -601,11 +967,35 @@ def clean_frame(depth: np.ndarray, intrinsics: Intrinsics, background: Backgroun
     full_mask[sub] = m
     full_depth = np.zeros((h, w), np.float32)
     full_depth[sub] = d
-    notes = ("the person reaches the image border: part of the body may be out of view",) \
-        if touches else ()
+    if touches:
+        notes.append("the person reaches the image border: part of the body may be out of view")
     return CleanFrame(mask=full_mask, depth=full_depth, points=points, pixels=pixels,
                       normals=normals, curvature=curvature, triangles=triangles, sample=sample,
-                      touches_border=touches, notes=notes)
+                      touches_border=touches, notes=tuple(notes), score=score)
+
+
+def _trim_to_skeleton(person: np.ndarray, depth: np.ndarray, rays: np.ndarray, skeleton,
+                      trim: float) -> tuple[np.ndarray, int]:
+    """Drop person pixels (h, w) farther than ``trim`` m from every bone of a tracker
+    skeleton (18, 3) with at least 8 tracked joints. Returns (mask, pixels dropped)."""
+    from .skeleton import PARENTS
+    from .skinning import point_segment_distances
+
+    joints = np.asarray(skeleton, dtype=np.float64)
+    ok = np.isfinite(joints).all(axis=1)
+    bones = [(j, p) for j, p in enumerate(PARENTS) if p >= 0 and ok[j] and ok[p]]
+    if ok.sum() < 8 or len(bones) < 6:
+        return person, 0
+    starts = np.array([joints[p] for _, p in bones])
+    ends = np.array([joints[j] for j, _ in bones])
+    pts = rays[person] * depth[person][:, None].astype(np.float64)
+    far = point_segment_distances(pts, starts, ends).min(axis=1) > trim
+    if not far.any():
+        return person, 0
+    out = person.copy()
+    vs, us = np.nonzero(person)
+    out[vs[far], us[far]] = False
+    return out, int(far.sum())
 
 
 def _bbox(mask: np.ndarray, pad: int, h: int, w: int) -> tuple[slice, slice]:
