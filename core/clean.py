@@ -294,15 +294,24 @@ def fit_background(depths, intrinsics: Intrinsics, settings: CleanSettings = Cle
         signed = pts @ plane[:3] + plane[3]
         inside = (np.abs(signed) < band_all) & free
         free &= ~inside
-        qi = pts[inside]
-        if len(qi) < 3:
+        mask = np.zeros(on.shape, bool)
+        mask[on] = inside
+        # a wall or floor is one connected sheet in the image: keep the plane's large
+        # connected pieces (a plane through several people's backs is many small ones)
+        comp, ncomp = ndimage.label(mask, structure=np.ones((3, 3)))
+        if ncomp == 0:
+            continue
+        sizes = np.bincount(comp.ravel())[1:]
+        big = np.flatnonzero(sizes >= max(sizes.max() * 0.2, 30)) + 1
+        mask = np.isin(comp, big)
+        qi = grid[comp == int(np.argmax(sizes)) + 1]
+        if len(qi) < max(30, 0.5 * settings.min_plane_fraction * total):
             continue
         qi = qi - qi.mean(axis=0)
         extent = np.sqrt(np.linalg.eigvalsh(qi.T @ qi / len(qi)))  # ascending
         if extent[1] < settings.min_plane_extent:
             continue
-        mask = np.zeros(on.shape, bool)
-        mask[on] = inside
+        inside = mask[on]
         # an opaque background surface hides what is behind it: inside its (closed)
         # image footprint, hardly any reading lies behind the plane
         foot = ndimage.binary_closing(mask, iterations=4) | mask
@@ -586,6 +595,45 @@ def select_person(depth: np.ndarray, labels: np.ndarray, count: int, intrinsics:
                          skeleton, up=up)[0]
 
 
+def _split_people(q: np.ndarray, up: np.ndarray, floor_plane, bin_m: float = 0.05,
+                  dip: float = 0.2, min_width: float = 0.6) -> np.ndarray | None:
+    """Where to split a candidate that is two people side by side (touching in the
+    image at one depth): (3,) the horizontal unit axis and the cut position on it
+    (as a (4,) array: axis, offset), or None.
+
+    The top profile (highest point per 5 cm bin along the widest horizontal axis) of
+    two people has two heads with a dip of over ``dip`` m between them (head top to
+    shoulder is 0.25-0.3 m); the cut is at the dip's lowest point. A split is only
+    proposed for a candidate wider than ``min_width``; the caller checks that both
+    halves are people standing on the floor (a raised arm's side is not).
+    """
+    hgt = q @ up
+    flat = q - np.outer(hgt, up)
+    c = flat.mean(axis=0)
+    ev, evec = np.linalg.eigh((flat - c).T @ (flat - c) / len(flat))
+    axis = evec[:, 2]
+    x = (flat - c) @ axis
+    lo, hi = np.percentile(x, [1, 99])
+    if hi - lo < min_width:
+        return None
+    nb = int((hi - lo) / bin_m) + 1
+    b = np.clip(((x - lo) / bin_m).astype(int), 0, nb - 1)
+    top = np.full(nb, -np.inf)
+    np.maximum.at(top, b, hgt)
+    top = np.where(np.isfinite(top), top, np.nan)
+    if np.isnan(top).all():
+        return None
+    top = ndimage.median_filter(np.nan_to_num(top, nan=np.nanmin(top)), 3)
+    # for every bin: highest point to its left and to its right
+    left = np.maximum.accumulate(top)
+    right = np.maximum.accumulate(top[::-1])[::-1]
+    depth_of_dip = np.minimum(left, right) - top
+    k = int(np.argmax(depth_of_dip[2:-2])) + 2 if nb > 5 else 0
+    if nb <= 5 or depth_of_dip[k] < dip:
+        return None
+    return np.append(axis, lo + (k + 0.5) * bin_m + c @ axis)
+
+
 def choose_person(depth: np.ndarray, labels: np.ndarray, count: int, intrinsics: Intrinsics,
                   settings: CleanSettings, prior: np.ndarray | None = None,
                   floor_plane: np.ndarray | None = None, rays: np.ndarray | None = None,
@@ -640,8 +688,12 @@ def choose_person(depth: np.ndarray, labels: np.ndarray, count: int, intrinsics:
     fup = None if floor_plane is None else floor_plane[:3]
     up_ = fup if fup is not None else (np.array([0.0, -1.0, 0.0]) if up is None else up)
     results = []
-    for c, s0, s1 in zip(cand, starts, ends):         # a handful of candidates
-        idx = order[s0:s1]
+    groups = [order[s0:s1] for s0, s1 in zip(starts, ends)]
+    k = 0
+    while k < len(groups):                            # a handful of candidates
+        idx = groups[k]
+        c = k
+        k += 1
         step = max(len(idx) // 2000, 1)
         sub = idx[::step]
         q = pts[sub]
@@ -649,7 +701,19 @@ def choose_person(depth: np.ndarray, labels: np.ndarray, count: int, intrinsics:
         side = bool((uu[idx].min() == 0) | (uu[idx].max() == w_img - 1))
         p = person_plausibility(q, floor_plane, up_, noise, settings, cut_off=cut,
                                 side_strip=side)
-        cues = {"size": min(1.0, area[c] / 0.3) ** 0.5}
+        if p.ok and floor_plane is not None and p.width > 0.6:
+            cutp = _split_people(q, up_, floor_plane)
+            if cutp is not None:
+                sides = [pts[idx] @ cutp[:3] < cutp[3], pts[idx] @ cutp[:3] >= cutp[3]]
+                parts = [person_plausibility(pts[idx[m]], floor_plane, up_, noise, settings)
+                         for m in sides]
+                if all(pp.ok and pp.floor_gap is not None and pp.floor_gap < settings.floor_gap
+                       and pp.height > 1.0 and pp.width > 0.2 for pp in parts):
+                    for m in sides:              # two people: each half is a candidate
+                        groups.append(idx[m])
+                    continue
+        garea = float(np.sum(z[idx] ** 2)) / (intrinsics.fx * intrinsics.fy)
+        cues = {"size": min(1.0, garea / 0.3) ** 0.5}
         cues["centre"] = 1.0 - 0.3 * min(1.0, abs(uu[idx].mean() - intrinsics.cx) / (w_img / 2))
         if joints is not None:
             d = np.sqrt(((joints[:, None, :] - q[None, :, :]) ** 2).sum(-1)).min(axis=1)
@@ -671,17 +735,17 @@ def choose_person(depth: np.ndarray, labels: np.ndarray, count: int, intrinsics:
                         if p.terms["planar"] > 0 else 0.3 * float(np.prod(
                             [v for k, v in p.terms.items() if k != "planar"])))
         score = p.score * float(np.prod(list(cues.values()))) if p.ok else 0.0
-        results.append((score, c, p, cues))
+        results.append((score, c, p, cues, garea, idx))
     best = max(results, key=lambda r: r[0])
     if best[0] < settings.min_score:
-        big = max(results, key=lambda r: area[r[1]])
+        big = max(results, key=lambda r: r[4])
         what = big[2].reason or big[2].describe()
         raise NoPersonError(f"no person in view: {len(results)} object(s) left after removing "
                             f"the floor and walls, none person-like; the largest is {what}")
-    score, c, p, cues = best
+    score, c, p, cues, _, idx = best
     notes = []
     others = [r for r in results if r[1] != c and r[2].ok and r[2].score >= 0.5
-              and area[r[1]] >= 0.1]
+              and r[4] >= 0.1]
     if others:
         if "tracker" in cues:
             notes.append(f"{len(others)} other people in view: kept the one the tracker "
@@ -694,7 +758,9 @@ def choose_person(depth: np.ndarray, labels: np.ndarray, count: int, intrinsics:
         notes.append("the tracker skeleton lies mostly outside the kept person")
     if "static" in cues and cues["static"] < 0.65:
         notes.append("the kept person hardly moved over the capture (looks like background)")
-    return labels == c, notes, float(score)
+    mask = np.zeros(labels.shape, bool)
+    mask[vv[idx] - v_off, uu[idx] - u_off] = True
+    return mask, notes, float(score)
 
 
 def _join_along_skeleton(person: np.ndarray, labels: np.ndarray, count: int, pts: np.ndarray,
