@@ -71,7 +71,19 @@ class CleanSettings:
       bench_clean's calibration table).
       strip_aspect: a candidate at the left/right image border taller than this many
       times its width is a strip (a curtain, a door edge), not a person.
+      box_fill: (lo, hi), a candidate filling more than lo of its bounding rectangle (seen
+      along its widest horizontal axis) scores less, down to 0.3 from hi: a box, a
+      cabinet; a body's silhouette fills 0.45-0.75 of it (bench_clean's table).
       min_score: a candidate scoring below this is not a person.
+    split_min_width: a candidate is split into two people side by side only when each
+      half is wider than this (a shoulder breadth, 0.32 m for a small adult): a raised
+      pair of hands also makes two peaks, but the halves of one body are narrower.
+    limb_step, limb_reach: without a tracker, a cluster touching the person in the image
+      joins it when the depth step at the contact is under limb_step (a far leg or arm
+      seen side-on is 0.2-0.4 m behind the near one) and its centre lies within
+      limb_reach of the person's vertical axis horizontally (a hand reaches at most about
+      0.8 m from the body axis, half the arm span; an arm's centre half that), unless it
+      is static background or planar.
     skeleton_trim: with a tracker skeleton, pixels farther than this from every bone
       are dropped (a chair or a box touching the legs; a hand reaches about 0.2 m from
       the wrist joint, loose clothes and hair 0.1 m more).
@@ -104,6 +116,10 @@ class CleanSettings:
     person_width_max: float = 2.0
     floor_gap: float = 0.25
     planar_relief: tuple = (0.005, 0.015)
+    box_fill: tuple = (0.8, 0.92)
+    limb_step: float = 0.5
+    split_min_width: float = 0.3
+    limb_reach: float = 0.45
     strip_aspect: float = 6.0
     min_score: float = 0.05
     skeleton_trim: float = 0.35
@@ -551,7 +567,17 @@ def person_plausibility(points: np.ndarray, floor_plane: np.ndarray | None = Non
         gap = float(np.percentile(q @ floor_plane[:3] + floor_plane[3], 1))
     h_lo, h_hi = s.person_height
     h_min = 0.25 if cut_off else h_lo
+    # silhouette fill of its bounding rectangle in the vertical plane (5 cm cells): a
+    # box face fills it, a body (head, neck, the gaps at arms and legs) does not
+    cell = 0.05
+    ia = np.floor((along - w5) / cell).astype(np.int64)
+    ih = np.floor((hgt - lo) / cell).astype(np.int64)
+    na, nh = int(np.ceil(width / cell)), int(np.ceil(height / cell))
+    inb = (ia >= 0) & (ia < na) & (ih >= 0) & (ih < nh)
+    fill = len(np.unique(ia[inb] * max(nh, 1) + ih[inb])) / max(na * nh, 1) \
+        if na * nh >= 12 and inb.sum() >= 4 * na * nh else 0.0
     terms = {
+        "boxy": 1.0 - 0.7 * _ramp(fill, s.box_fill[0], s.box_fill[1]),
         "height": _ramp(height, h_min - s.person_height_ramp if not cut_off else 0.1, h_min)
         * (1.0 - _ramp(height, h_hi, h_hi + s.person_height_ramp)),
         "width": 1.0 - _ramp(width, s.person_width, s.person_width_max),
@@ -634,12 +660,24 @@ def _split_people(q: np.ndarray, up: np.ndarray, floor_plane, bin_m: float = 0.0
     return np.append(axis, lo + (k + 0.5) * bin_m + c @ axis)
 
 
+def _head_on_top(q: np.ndarray, up: np.ndarray, axis: np.ndarray, band: float = 0.2,
+                 head_width: float = 0.13) -> bool:
+    """Whether the top ``band`` m of points (N, 3) is head-wide along ``axis`` (3,): a
+    head is 0.14-0.2 m wide (bitragion breadth), a raised hand or forearm under 0.11 m."""
+    h = q @ up
+    top = q[h > h.max() - band] @ axis
+    if len(top) < 10:
+        return False
+    lo, hi = np.percentile(top, [5, 95])
+    return bool(hi - lo >= head_width)
+
+
 def choose_person(depth: np.ndarray, labels: np.ndarray, count: int, intrinsics: Intrinsics,
                   settings: CleanSettings, prior: np.ndarray | None = None,
                   floor_plane: np.ndarray | None = None, rays: np.ndarray | None = None,
                   skeleton: np.ndarray | None = None, noise: DepthNoise | None = None,
                   static: np.ndarray | None = None, box: tuple | None = None,
-                  up: np.ndarray | None = None):
+                  up: np.ndarray | None = None, grouped: bool = False):
     """The person among the grouped clusters (:func:`group_clusters`) of a frame.
 
     depth, labels: (h, w) of the image or a crop of it (``rays`` (h, w, 3) its pixel
@@ -657,7 +695,8 @@ def choose_person(depth: np.ndarray, labels: np.ndarray, count: int, intrinsics:
     Returns (mask (h, w) bool, notes, score). Raises NoPersonError saying what was seen
     when no candidate is person-like.
     """
-    labels, count = group_clusters(depth, labels, count, settings.attach_distance)
+    if not grouped:
+        labels, count = group_clusters(depth, labels, count, settings.attach_distance)
     on = labels >= 0
     lab = labels[on]
     z = depth[on].astype(np.float64)
@@ -701,14 +740,18 @@ def choose_person(depth: np.ndarray, labels: np.ndarray, count: int, intrinsics:
         side = bool((uu[idx].min() == 0) | (uu[idx].max() == w_img - 1))
         p = person_plausibility(q, floor_plane, up_, noise, settings, cut_off=cut,
                                 side_strip=side)
-        if p.ok and floor_plane is not None and p.width > 0.6:
+        if p.ok and floor_plane is not None and p.width > 0.6 and not cut:
             cutp = _split_people(q, up_, floor_plane)
             if cutp is not None:
                 sides = [pts[idx] @ cutp[:3] < cutp[3], pts[idx] @ cutp[:3] >= cutp[3]]
+                if not all(_head_on_top(pts[idx[m]], up_, cutp[:3]) for m in sides):
+                    cutp = None
+            if cutp is not None:
                 parts = [person_plausibility(pts[idx[m]], floor_plane, up_, noise, settings)
                          for m in sides]
                 if all(pp.ok and pp.floor_gap is not None and pp.floor_gap < settings.floor_gap
-                       and pp.height > 1.0 and pp.width > 0.2 for pp in parts):
+                       and pp.height > 1.0 and pp.width > settings.split_min_width
+                       for pp in parts):
                     for m in sides:              # two people: each half is a candidate
                         groups.append(idx[m])
                     continue
@@ -744,8 +787,8 @@ def choose_person(depth: np.ndarray, labels: np.ndarray, count: int, intrinsics:
                             f"the floor and walls, none person-like; the largest is {what}")
     score, c, p, cues, _, idx = best
     notes = []
-    others = [r for r in results if r[1] != c and r[2].ok and r[2].score >= 0.5
-              and r[4] >= 0.1]
+    others = [r for r in results if r[1] != c and r[2].ok and r[4] >= 0.1
+              and r[2].score * r[3].get("static", 1.0) >= 0.5]
     if others:
         if "tracker" in cues:
             notes.append(f"{len(others)} other people in view: kept the one the tracker "
@@ -980,13 +1023,14 @@ def clean_frame(depth: np.ndarray, intrinsics: Intrinsics, background: Backgroun
     thr = jump_threshold(da, intrinsics, settings, noise).astype(np.float32)
     fg = remove_outliers(da, fg0[box], thr, settings.min_neighbours)
     labels, count = label_clusters(da, fg, thr)
+    grouped, gcount = group_clusters(da, labels, count, settings.attach_distance)
     floor = background.floor_plane
     up = skeleton_up(skeleton) if floor is None else None
-    person, notes, score = choose_person(da, labels, count, intrinsics, settings, prior, floor,
+    person, notes, score = choose_person(da, grouped, gcount, intrinsics, settings, prior, floor,
                                          rays[box], skeleton, noise, background.static, box,
-                                         up=up)
+                                         up=up, grouped=True)
+    static_crop = None if background.static is None else background.static[box]
     if skeleton is not None:
-        grouped, gcount = group_clusters(da, labels, count, settings.attach_distance)
         on = grouped >= 0
         pts = rays[box][on] * da[on][:, None].astype(np.float64)
         person = _join_along_skeleton(person, grouped, gcount, pts, grouped[on], skeleton, da)
@@ -997,6 +1041,15 @@ def clean_frame(depth: np.ndarray, intrinsics: Intrinsics, background: Backgroun
                          "tracker's bones left out (furniture or clutter touching the person?)")
         if not person.any():
             raise NoPersonError("no person in view: nothing is left near the tracker skeleton")
+    else:
+        vert = floor[:3] if floor is not None else (np.array([0.0, -1.0, 0.0]) if up is None else up)
+        person, _ = _join_limbs(person, grouped, gcount, da, rays[box], vert, settings, noise,
+                                static_crop)
+    if static_crop is not None:
+        person, dropped = _drop_static(person, da, static_crop, noise, settings)
+        if dropped:
+            notes.append(f"{dropped} pixels of static background touching the person left "
+                         "out (furniture or clutter?)")
 
     # then on the person's bounding box
     pbox = _bbox(person, max(settings.smooth_radius, 1) + 1, *person.shape)
@@ -1040,6 +1093,81 @@ def clean_frame(depth: np.ndarray, intrinsics: Intrinsics, background: Backgroun
                       touches_border=touches, notes=tuple(notes), score=score)
 
 
+def _join_limbs(person: np.ndarray, labels: np.ndarray, count: int, depth: np.ndarray,
+                rays: np.ndarray, up: np.ndarray, settings: CleanSettings,
+                noise: DepthNoise, static_crop: np.ndarray | None) -> tuple[np.ndarray, int]:
+    """Without a tracker: add to the person (h, w) the groups (labels (h, w), -1 off)
+    that touch it in the image across a depth step under limb_step and whose centre is
+    within limb_reach of the person's vertical axis (a far leg or arm seen side-on),
+    unless planar or static background. Returns (mask, groups added)."""
+    added = 0
+    pz = depth[person].astype(np.float64)
+    ppts = rays[person] * pz[:, None]
+    axis_c = ppts.mean(axis=0)
+    ring = ndimage.binary_dilation(person, iterations=3) & ~person & (labels >= 0)
+    if not ring.any():
+        return person, 0
+    near_depth = ndimage.grey_dilation(np.where(person, depth, 0), size=9)
+    for c in np.unique(labels[ring]):                  # a few touching groups
+        m = labels == c
+        if person[m].any():
+            continue
+        contact = ring & m
+        if np.median(np.abs(depth[contact] - near_depth[contact])) > settings.limb_step:
+            continue
+        q = rays[m] * depth[m][:, None].astype(np.float64)
+        if len(q) > 1500:
+            q = q[:: len(q) // 1500]
+        off = q.mean(axis=0) - axis_c
+        off = off - (off @ up) * up
+        if np.linalg.norm(off) > settings.limb_reach:
+            continue
+        cc = q - q.mean(axis=0)
+        ev = np.linalg.eigvalsh(cc.T @ cc / len(cc))
+        sig = float(noise.sigma(np.median(q[:, 2])))
+        if np.sqrt(ev[1]) > 0.1 and np.sqrt(max(ev[0] - sig ** 2, 0)) < settings.planar_relief[0]:
+            continue
+        if static_crop is not None:
+            zz = depth[m]
+            st = static_crop[m]
+            if np.mean((st > 0) & (np.abs(st - zz) < settings.static_k * noise.sigma(zz))) > 0.5:
+                continue
+        person = person | m
+        added += 1
+    return person, added
+
+
+def _drop_static(person: np.ndarray, depth: np.ndarray, static_crop: np.ndarray,
+                 noise: DepthNoise, settings: CleanSettings) -> tuple[np.ndarray, int]:
+    """Drop from the person (h, w) the static-background pixels (within static_k sigma
+    of the capture's static depth: a box at the feet, a chair touching the body) in
+    blobs of at least 50 pixels, unless most of the person is static (a subject who
+    barely moved). Returns (mask, pixels dropped)."""
+    zz = depth
+    st = (static_crop > 0) & (np.abs(static_crop - zz) < settings.static_k * noise.sigma(zz)) & person
+    n = int(st.sum())
+    if n == 0 or n > 0.5 * person.sum():
+        return person, 0
+    st = ndimage.binary_opening(st, iterations=1)
+    lab, k = ndimage.label(st)
+    if k == 0:
+        return person, 0
+    sizes = np.bincount(lab.ravel())
+    big = sizes >= 50
+    big[0] = False
+    drop = big[lab]
+    if not drop.any():
+        return person, 0
+    out = person & ~ndimage.binary_dilation(drop, iterations=1)
+    # keep the largest connected piece and what touches it
+    lab2, k2 = ndimage.label(out)
+    if k2 > 1:
+        sz = np.bincount(lab2.ravel())
+        sz[0] = 0
+        out = lab2 == int(np.argmax(sz))
+    return out, int(person.sum() - out.sum())
+
+
 def _trim_to_skeleton(person: np.ndarray, depth: np.ndarray, rays: np.ndarray, skeleton,
                       trim: float) -> tuple[np.ndarray, int]:
     """Drop person pixels (h, w) farther than ``trim`` m from every bone of a tracker
@@ -1054,14 +1182,22 @@ def _trim_to_skeleton(person: np.ndarray, depth: np.ndarray, rays: np.ndarray, s
         return person, 0
     starts = np.array([joints[p] for _, p in bones])
     ends = np.array([joints[j] for j, _ in bones])
-    pts = rays[person] * depth[person][:, None].astype(np.float64)
+    # on every 3rd pixel both ways, each deciding for its 3x3 block (a 3-pixel block is
+    # under 2 cm at 3 m, far below the trim distance)
+    coarse = person[1::3, 1::3]
+    vs, us = np.nonzero(coarse)
+    vs, us = 3 * vs + 1, 3 * us + 1
+    pts = rays[vs, us] * depth[vs, us][:, None].astype(np.float64)
     far = point_segment_distances(pts, starts, ends).min(axis=1) > trim
     if not far.any():
         return person, 0
-    out = person.copy()
-    vs, us = np.nonzero(person)
-    out[vs[far], us[far]] = False
-    return out, int(far.sum())
+    farc = np.zeros(coarse.shape, bool)
+    farc[(vs[far] - 1) // 3, (us[far] - 1) // 3] = True
+    block = np.repeat(np.repeat(farc, 3, axis=0), 3, axis=1)
+    full = np.zeros(person.shape, bool)
+    full[: block.shape[0], : block.shape[1]] = block[: person.shape[0], : person.shape[1]]
+    out = person & ~full
+    return out, int(person.sum() - out.sum())
 
 
 def _bbox(mask: np.ndarray, pad: int, h: int, w: int) -> tuple[slice, slice]:
