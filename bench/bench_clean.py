@@ -5,7 +5,7 @@ Scenes are built here from core/synth_scene primitives and the body library
 in three poses at three turns (a short capture: the static background and the noise
 model come from its own frames). Per scene type x body it prints the share of frames
 where cleaning kept the person and nothing else (>= 90% of the true body pixels and
-<= 2% of the kept pixels not body) and ms per frame.
+<= 2% of the kept pixels not body) and CPU ms per frame (process time: the machine is shared).
 
 Scene types: room (floor, back wall, cabinet), angled (two walls at +-35 deg, a wavy
 curtain strip at the image border, a door frame), clutter (a box touching the feet,
@@ -152,7 +152,7 @@ def run(kind, name, sensor, png=None, poses=(0, 1, 3), yaws=(0, 120, 240)):
     ok, times, msgs = 0, [], []
     for k, (depth, labels, J) in enumerate(frames):
         body = labels == BODY
-        t0 = time.perf_counter()
+        t0 = time.process_time()
         try:
             cf = C.clean_frame(depth, intr, bg, skeleton=J if kind == "two" else None,
                                surface=False)
@@ -161,7 +161,7 @@ def run(kind, name, sensor, png=None, poses=(0, 1, 3), yaws=(0, 120, 240)):
         except C.NoPersonError as exc:
             mask = np.zeros_like(body)
             msgs.append(str(exc))
-        times.append(time.perf_counter() - t0)
+        times.append(time.process_time() - t0)
         kept = (mask & body).sum() / max(body.sum(), 1)
         extra = (mask & ~body).sum() / max(mask.sum(), 1)
         good = kept >= 0.9 and extra <= 0.02

@@ -84,9 +84,10 @@ class CleanSettings:
       limb_reach of the person's vertical axis horizontally (a hand reaches at most about
       0.8 m from the body axis, half the arm span; an arm's centre half that), unless it
       is static background or planar.
-    skeleton_trim: with a tracker skeleton, pixels farther than this from every bone
-      are dropped (a chair or a box touching the legs; a hand reaches about 0.2 m from
-      the wrist joint, loose clothes and hair 0.1 m more).
+    skeleton_trim: with a tracker skeleton, pixels beyond every bone's reach (the body's
+      half-width about it, _BONE_RADIUS, plus this margin for the tracker's joint error,
+      up to 10 cm at the ankles for a Kinect v2, Wang et al. 2015) are dropped (a chair or a box touching the
+      legs).
     hole_max_pixels: holes of missing readings up to this size are filled.
     sample_fraction: share of points kept by curvature-adaptive sampling (paper: 5%).
     sample_flat_weight: sampling weight of a flat point relative to a point of mean
@@ -122,7 +123,7 @@ class CleanSettings:
     limb_reach: float = 0.45
     strip_aspect: float = 6.0
     min_score: float = 0.05
-    skeleton_trim: float = 0.35
+    skeleton_trim: float = 0.1
     hole_max_pixels: int = 64
     sample_fraction: float = 0.05
     sample_flat_weight: float = 0.3
@@ -359,12 +360,12 @@ def fit_background(depths, intrinsics: Intrinsics, settings: CleanSettings = Cle
 
 
 def _static_depth(stack: np.ndarray, noise: DepthNoise, settings: CleanSettings) -> np.ndarray:
-    """(H, W) float32: the depth of pixels read in every frame of ``stack`` (F, H, W),
-    within static_k sigma of one another (the room stays, the person moves); 0 else."""
-    valid = stack > 0
+    """(H, W) float32: the static background depth over the frames ``stack`` (F, H, W):
+    the farthest reading of each pixel (the room stays behind a person who moves) where
+    at least half the frames, and two, read it within static_k sigma; 0 elsewhere."""
     zmax = stack.max(axis=0)
-    zmin = np.where(valid, stack, np.inf).min(axis=0)
-    ok = valid.all(axis=0) & (zmax - zmin < settings.static_k * noise.sigma(zmax))
+    agree = ((stack > 0) & (zmax - stack < settings.static_k * noise.sigma(zmax))).sum(axis=0)
+    ok = (zmax > 0) & (agree >= max(2, int(np.ceil(len(stack) / 2))))
     return np.where(ok, zmax, 0).astype(np.float32)
 
 
@@ -677,7 +678,8 @@ def choose_person(depth: np.ndarray, labels: np.ndarray, count: int, intrinsics:
                   floor_plane: np.ndarray | None = None, rays: np.ndarray | None = None,
                   skeleton: np.ndarray | None = None, noise: DepthNoise | None = None,
                   static: np.ndarray | None = None, box: tuple | None = None,
-                  up: np.ndarray | None = None, grouped: bool = False):
+                  up: np.ndarray | None = None, grouped: bool = False,
+                  collect: list | None = None):
     """The person among the grouped clusters (:func:`group_clusters`) of a frame.
 
     depth, labels: (h, w) of the image or a crop of it (``rays`` (h, w, 3) its pixel
@@ -693,7 +695,8 @@ def choose_person(depth: np.ndarray, labels: np.ndarray, count: int, intrinsics:
     - centre: 1 - 0.3 x the horizontal image offset of its centre from the principal
       point over half the width (of several people, the one in the middle).
     Returns (mask (h, w) bool, notes, score). Raises NoPersonError saying what was seen
-    when no candidate is person-like.
+    when no candidate is person-like. ``collect``: a list that receives every candidate
+    as (mask (h, w) bool, score, Plausibility, cues dict).
     """
     if not grouped:
         labels, count = group_clusters(depth, labels, count, settings.attach_distance)
@@ -779,6 +782,11 @@ def choose_person(depth: np.ndarray, labels: np.ndarray, count: int, intrinsics:
                             [v for k, v in p.terms.items() if k != "planar"])))
         score = p.score * float(np.prod(list(cues.values()))) if p.ok else 0.0
         results.append((score, c, p, cues, garea, idx))
+    if collect is not None:
+        for r in results:
+            m = np.zeros(labels.shape, bool)
+            m[vv[r[5]] - v_off, uu[r[5]] - u_off] = True
+            collect.append((m, r[0], r[2], r[3]))
     best = max(results, key=lambda r: r[0])
     if best[0] < settings.min_score:
         big = max(results, key=lambda r: r[4])
@@ -788,7 +796,7 @@ def choose_person(depth: np.ndarray, labels: np.ndarray, count: int, intrinsics:
     score, c, p, cues, _, idx = best
     notes = []
     others = [r for r in results if r[1] != c and r[2].ok and r[4] >= 0.1
-              and r[2].score * r[3].get("static", 1.0) >= 0.5]
+              and r[2].height >= 0.9 and r[2].score * r[3].get("static", 1.0) >= 0.5]
     if others:
         if "tracker" in cues:
             notes.append(f"{len(others)} other people in view: kept the one the tracker "
@@ -987,6 +995,43 @@ def curvature_sample(curvature: np.ndarray, fraction: float, flat_weight: float,
     return np.sort(np.argpartition(-keys, k - 1)[:k])
 
 
+def person_candidates(depth: np.ndarray, intrinsics: Intrinsics,
+                      background: Background | None = None,
+                      settings: CleanSettings = CleanSettings(), prior: np.ndarray | None = None,
+                      skeleton: np.ndarray | None = None) -> list:
+    """Every candidate object of a frame (H, W) m with its plausibility, best first:
+    a list of (mask (H, W) bool, score, :class:`Plausibility`, cues dict). Objects
+    scoring at least 0.5 are person-like. For inspection and tests; clean_frame keeps
+    the best one."""
+    depth = np.asarray(depth, dtype=np.float32)
+    h, w = depth.shape
+    if background is None:
+        background = fit_background([depth], intrinsics, settings, up=skeleton_up(skeleton))
+    noise = noise_of(background, intrinsics)
+    fg0 = remove_planes(depth, range_cut(depth, intrinsics, settings), intrinsics, background,
+                        settings)
+    if not fg0.any():
+        return []
+    box = _bbox(fg0, 1, h, w)
+    da = depth[box]
+    thr = jump_threshold(da, intrinsics, settings, noise).astype(np.float32)
+    fg = remove_outliers(da, fg0[box], thr, settings.min_neighbours)
+    labels, count = label_clusters(da, fg, thr)
+    found: list = []
+    try:
+        choose_person(da, labels, count, intrinsics, settings, prior, background.floor_plane,
+                      _rays(intrinsics)[box], skeleton, noise, background.static, box,
+                      collect=found)
+    except NoPersonError:
+        pass
+    out = []
+    for m, score, p, cues in sorted(found, key=lambda r: -r[1]):
+        full = np.zeros((h, w), bool)
+        full[box] = m
+        out.append((full, score, p, cues))
+    return out
+
+
 def clean_frame(depth: np.ndarray, intrinsics: Intrinsics, background: Background | None = None,
                 settings: CleanSettings = CleanSettings(), prior: np.ndarray | None = None,
                 seed: int | None = None, skeleton: np.ndarray | None = None,
@@ -1037,8 +1082,8 @@ def clean_frame(depth: np.ndarray, intrinsics: Intrinsics, background: Backgroun
         person, trimmed = _trim_to_skeleton(person, da, rays[box], skeleton,
                                             settings.skeleton_trim)
         if trimmed:
-            notes.append(f"{trimmed} pixels farther than {settings.skeleton_trim} m from the "
-                         "tracker's bones left out (furniture or clutter touching the person?)")
+            notes.append(f"{trimmed} pixels beyond the reach of the tracker's bones left out "
+                         "(furniture or clutter touching the person?)")
         if not person.any():
             raise NoPersonError("no person in view: nothing is left near the tracker skeleton")
     else:
@@ -1046,7 +1091,10 @@ def clean_frame(depth: np.ndarray, intrinsics: Intrinsics, background: Backgroun
         person, _ = _join_limbs(person, grouped, gcount, da, rays[box], vert, settings, noise,
                                 static_crop)
     if static_crop is not None:
-        person, dropped = _drop_static(person, da, static_crop, noise, settings)
+        win = _bbox(person, 10, *person.shape)
+        sub, dropped = _drop_static(person[win], da[win], static_crop[win], noise, settings)
+        person = person.copy()
+        person[win] = sub
         if dropped:
             notes.append(f"{dropped} pixels of static background touching the person left "
                          "out (furniture or clutter?)")
@@ -1104,17 +1152,19 @@ def _join_limbs(person: np.ndarray, labels: np.ndarray, count: int, depth: np.nd
     pz = depth[person].astype(np.float64)
     ppts = rays[person] * pz[:, None]
     axis_c = ppts.mean(axis=0)
-    ring = ndimage.binary_dilation(person, iterations=3) & ~person & (labels >= 0)
+    win = _bbox(person, 6, *person.shape)          # the contact ring lies in here
+    pw, lw, dw = person[win], labels[win], depth[win]
+    ring = ndimage.binary_dilation(pw, iterations=3) & ~pw & (lw >= 0)
     if not ring.any():
         return person, 0
-    near_depth = ndimage.grey_dilation(np.where(person, depth, 0), size=9)
-    for c in np.unique(labels[ring]):                  # a few touching groups
+    near_depth = ndimage.grey_dilation(np.where(pw, dw, 0), size=9)
+    for c in np.unique(lw[ring]):                      # a few touching groups
+        if pw[lw == c].any():
+            continue
+        contact = ring & (lw == c)
+        if np.median(np.abs(dw[contact] - near_depth[contact])) > settings.limb_step:
+            continue
         m = labels == c
-        if person[m].any():
-            continue
-        contact = ring & m
-        if np.median(np.abs(depth[contact] - near_depth[contact])) > settings.limb_step:
-            continue
         q = rays[m] * depth[m][:, None].astype(np.float64)
         if len(q) > 1500:
             q = q[:: len(q) // 1500]
@@ -1139,10 +1189,12 @@ def _join_limbs(person: np.ndarray, labels: np.ndarray, count: int, depth: np.nd
 
 def _drop_static(person: np.ndarray, depth: np.ndarray, static_crop: np.ndarray,
                  noise: DepthNoise, settings: CleanSettings) -> tuple[np.ndarray, int]:
-    """Drop from the person (h, w) the static-background pixels (within static_k sigma
-    of the capture's static depth: a box at the feet, a chair touching the body) in
-    blobs of at least 50 pixels, unless most of the person is static (a subject who
-    barely moved). Returns (mask, pixels dropped)."""
+    """Drop from the person (h, w) blobs of static-background pixels (within static_k
+    sigma of the capture's static depth) of at least 50 pixels that lie on the
+    person's outline (a box at the feet, a chair touching the body; a turning torso is
+    nearly a cylinder about its axis, so its middle can look static, but inside the
+    outline), and the thin rims they leave; not when most of the person is static (a
+    subject who barely moved). Returns (mask, pixels dropped)."""
     zz = depth
     st = (static_crop > 0) & (np.abs(static_crop - zz) < settings.static_k * noise.sigma(zz)) & person
     n = int(st.sum())
@@ -1152,14 +1204,20 @@ def _drop_static(person: np.ndarray, depth: np.ndarray, static_crop: np.ndarray,
     lab, k = ndimage.label(st)
     if k == 0:
         return person, 0
-    sizes = np.bincount(lab.ravel())
-    big = sizes >= 50
+    outline = person & ~ndimage.binary_erosion(person, iterations=2)
+    rim = st & ~ndimage.binary_erosion(st, iterations=2)
+    sizes = np.bincount(lab.ravel(), minlength=k + 1)
+    rim_n = np.bincount(lab[rim], minlength=k + 1)
+    on_outline = np.bincount(lab[rim & outline], minlength=k + 1)
+    big = (sizes >= 50) & (on_outline >= 0.25 * np.maximum(rim_n, 1))
     big[0] = False
     drop = big[lab]
     if not drop.any():
         return person, 0
     out = person & ~ndimage.binary_dilation(drop, iterations=1)
-    # keep the largest connected piece and what touches it
+    near = ndimage.binary_dilation(drop, iterations=6)
+    out = np.where(near, ndimage.binary_opening(out, iterations=2), out)
+    # keep the largest connected piece
     lab2, k2 = ndimage.label(out)
     if k2 > 1:
         sz = np.bincount(lab2.ravel())
@@ -1168,11 +1226,28 @@ def _drop_static(person: np.ndarray, depth: np.ndarray, static_crop: np.ndarray,
     return out, int(person.sum() - out.sum())
 
 
+#: Half-width (m) of the body around each bone (named by its child joint): the largest
+#: segment half-breadths of adult anthropometric tables (head with hair 0.12, chest
+#: half-depth / half-breadth 0.15, hip and buttock about the femur 0.13, thigh 0.1, calf 0.07, foot 0.05, upper arm 0.06,
+#: forearm 0.05) plus loose clothes (0.05). skeleton_trim is added for the tracker's
+#: joint error.
+_BONE_RADIUS = {"Head": 0.17, "Spine": 0.22, "HipCenter": 0.22, "ShoulderLeft": 0.12,
+                "ShoulderRight": 0.12, "ElbowLeft": 0.11, "ElbowRight": 0.11,
+                "WristLeft": 0.1, "WristRight": 0.1, "HipLeft": 0.18, "HipRight": 0.18,
+                "KneeLeft": 0.15, "KneeRight": 0.15, "AnkleLeft": 0.12, "AnkleRight": 0.12,
+                "FootLeft": 0.1, "FootRight": 0.1}
+#: A hand's length beyond the wrist joint (0.19 m adult mean, fingers extended).
+_HAND_LENGTH = 0.2
+#: The ankle joint's height above the sole (0.07-0.09 m adult), rounded up.
+_ANKLE_HEIGHT = 0.1
+
+
 def _trim_to_skeleton(person: np.ndarray, depth: np.ndarray, rays: np.ndarray, skeleton,
                       trim: float) -> tuple[np.ndarray, int]:
-    """Drop person pixels (h, w) farther than ``trim`` m from every bone of a tracker
-    skeleton (18, 3) with at least 8 tracked joints. Returns (mask, pixels dropped)."""
-    from .skeleton import PARENTS
+    """Drop person pixels (h, w) outside every bone's reach (:data:`_BONE_RADIUS` +
+    ``trim`` m) of a tracker skeleton (18, 3) with at least 8 tracked joints. Returns
+    (mask, pixels dropped)."""
+    from .skeleton import JOINT_INDEX, JOINT_NAMES, PARENTS
     from .skinning import point_segment_distances
 
     joints = np.asarray(skeleton, dtype=np.float64)
@@ -1182,13 +1257,24 @@ def _trim_to_skeleton(person: np.ndarray, depth: np.ndarray, rays: np.ndarray, s
         return person, 0
     starts = np.array([joints[p] for _, p in bones])
     ends = np.array([joints[j] for j, _ in bones])
+    radius = np.array([_BONE_RADIUS.get(JOINT_NAMES[j], 0.3) for j, _ in bones]) + trim
+    # a hand reaches past the wrist joint: extend the forearm bones by a hand length;
+    # an untracked foot: the shank by the ankle's height
+    for k, (j, _) in enumerate(bones):
+        name = JOINT_NAMES[j]
+        extra = _HAND_LENGTH if name.startswith("Wrist") else \
+            _ANKLE_HEIGHT if name.startswith("Ankle") and not ok[JOINT_INDEX["Foot" + name[5:]]] \
+            else 0.0
+        if extra:
+            d = ends[k] - starts[k]
+            ends[k] = ends[k] + extra * d / max(np.linalg.norm(d), 1e-6)
     # on every 3rd pixel both ways, each deciding for its 3x3 block (a 3-pixel block is
     # under 2 cm at 3 m, far below the trim distance)
     coarse = person[1::3, 1::3]
     vs, us = np.nonzero(coarse)
     vs, us = 3 * vs + 1, 3 * us + 1
     pts = rays[vs, us] * depth[vs, us][:, None].astype(np.float64)
-    far = point_segment_distances(pts, starts, ends).min(axis=1) > trim
+    far = (point_segment_distances(pts, starts, ends) > radius).all(axis=1)
     if not far.any():
         return person, 0
     farc = np.zeros(coarse.shape, bool)

@@ -260,3 +260,240 @@ def test_tracker_skeleton_keeps_a_split_body_whole_and_the_chair_out():
     assert (whole & masks["upper"]).sum() > 0.95 * masks["upper"].sum()
     assert (whole & masks["lower"]).sum() > 0.95 * masks["lower"].sum()
     assert (whole & masks["chair"]).sum() == 0
+
+
+# --- rooms, sensors and people: plausibility, noise, floor in any tilt -------------
+#
+# Scenes below are ray-cast (core.synth_scene.Renderer) with the two held-out library
+# bodies of tests/data/bodies (never used to calibrate a constant), and a crude Kinect
+# v1 noise (quantised disparity) for the structured-light cases. Tolerances are from
+# what bench/bench_clean.py measures on the six calibration bodies.
+
+from pathlib import Path
+
+from scipy import ndimage
+
+from depth_pose.core.capture import Intrinsics
+from depth_pose.core.synth_scene import Camera, NoiseModel, Renderer, room_props
+
+DATA = Path(__file__).parent / "data"
+V1 = Intrinsics(width=640, height=480, fx=525.0, fy=525.0, cx=319.5, cy=239.5,
+                depth_min=0.5, depth_max=8.0)
+BODY_LABEL, OTHER_LABEL, CURTAIN_LABEL = 1, 6, 7
+
+
+def _body(name, pose, cam, x, dist, yaw=0.0):
+    """A held-out library body standing at world (x, dist) before ``cam``: camera-space
+    vertices (V, 3), faces, joints (18, 3)."""
+    z = np.load(DATA / "bodies" / f"{name}.npz")
+    v, j = z["vertices"][pose].astype(float), z["joints"][pose].astype(float)
+    c, s = np.cos(np.radians(yaw)), np.sin(np.radians(yaw))
+    R = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]])
+    v, j = v @ R.T, j @ R.T
+    lift = -v[:, 2].min()
+
+    def world(p):
+        return np.stack([p[:, 0] + x, cam.height - (p[:, 2] + lift), p[:, 1] + dist], -1)
+    return cam.to_camera(world(v)), z["faces"], cam.to_camera(world(j))
+
+
+def _curtain(cam, x, z0, z1, waves=6, amp=0.06):
+    t = np.linspace(0, 1, 60)
+    xx, zz = x + amp * np.sin(2 * np.pi * waves * t), z0 + (z1 - z0) * t
+    top = np.stack([xx, np.full_like(t, cam.height - 2.6), zz], -1)
+    bot = np.stack([xx, np.full_like(t, cam.height), zz], -1)
+    n = len(t)
+    F = [[i, i + 1, n + i] for i in range(n - 1)] + [[i + 1, n + i + 1, n + i] for i in range(n - 1)]
+    return cam.to_camera(np.concatenate([top, bot])), np.array(F), CURTAIN_LABEL
+
+
+def _v1_noise(depth, seed=0):
+    """Crude Kinect v1: disparity 43.5 / z px with correlated noise of s.d. 0.062 px
+    (the 1.425e-3 z^2 random error), quantised to 1/8 px."""
+    rng = np.random.default_rng(seed)
+    valid = depth > 0
+    disp = np.where(valid, 43.5 / np.where(valid, depth, 1), 0)
+    white = ndimage.gaussian_filter(rng.normal(size=depth.shape), 1.5)
+    disp = np.round((disp + 0.062 * white / white.std()) * 8) / 8
+    out = np.where(valid & (disp > 0), 43.5 / np.maximum(disp, 1e-6), 0)
+    return np.where((out > 0.5) & (out < 8.0), out, 0).astype(np.float32)
+
+
+def _score(mask, labels, label=BODY_LABEL):
+    body = labels == label
+    return (mask & body).sum() / body.sum(), (mask & ~body).sum() / max(mask.sum(), 1)
+
+
+@pytest.fixture(scope="module")
+def five_people():
+    from PIL import Image
+
+    d = np.asarray(Image.open(DATA / "five_people" / "depth_mm.png")).astype(np.float32) / 1000
+    intr = Intrinsics(width=640, height=480, fx=525.0, fy=525.0, cx=319.5, cy=239.5,
+                      depth_min=0.5, depth_max=10.0)
+    # rough hand-made labels of the three people seen head to feet: their image box,
+    # gated to 0.35 m of their depth (so the floor in the box mostly drops out)
+    boxes = {"second": (145, 245, 95, 470), "third": (278, 372, 100, 445),
+             "fourth": (362, 472, 100, 455)}
+    labels = {}
+    for k, (u0, u1, v0, v1) in boxes.items():
+        core = d[v0 + 60:v0 + 200, u0 + 20:u1 - 20]
+        m = np.zeros(d.shape, bool)
+        m[v0:v1, u0:u1] = True
+        labels[k] = m & (np.abs(d - np.median(core[core > 0])) < 0.35)
+    return d, intr, labels, C.fit_background([d], intr)
+
+
+def test_five_people_each_found_and_one_kept(five_people):
+    d, intr, labels, bg = five_people
+    cands = [c for c in C.person_candidates(d, intr, bg) if c[1] >= 0.5]
+    for name, lab in labels.items():             # each fully visible person is a candidate
+        best = max((m & lab).sum() / (m | lab).sum() for m, *_ in cands)
+        assert best > 0.7, (name, best)
+    cf = C.clean_frame(d, intr, bg)
+    iou = {k: (cf.mask & m).sum() / (cf.mask | m).sum() for k, m in labels.items()}
+    kept = max(iou, key=iou.get)
+    assert iou[kept] > 0.75, iou                  # one person, whole...
+    assert (cf.mask & labels[kept]).sum() > 0.97 * cf.mask.sum()   # ...and nobody else
+    assert sorted(iou.values())[1] < 0.05         # not a merge of two
+    assert any("person-like objects in view" in n for n in cf.notes), cf.notes
+    # measured on this real frame: 12 mm at 3 m (a Kinect v1's 1.4e-3 z^2 is 13 mm)
+    assert 0.008 < bg.noise.sigma(3.0) < 0.02
+
+
+@pytest.fixture(scope="module")
+def curtain_scene():
+    """Kinect v1-like frames: floor, back wall, a wavy curtain strip at the left image
+    border, and the held-out teen turning (3 frames) 3 m away."""
+    cam = Camera(1.0, 8.0, 0.0)
+    ren = Renderer(V1)
+    props = room_props(cam, 4.2, 0.0)
+    frames = []
+    for k, yaw in enumerate((0, 120, 240)):
+        V, F, _ = _body("dev_teen", 0, cam, 0.2, 3.0, yaw)
+        meshes = [(V, F, BODY_LABEL), _curtain(cam, -2.05, 2.2, 4.1)] + \
+            [(p.vertices, p.faces, p.label) for p in props]
+        clean, labels = ren.render(meshes)
+        frames.append((_v1_noise(clean, k), labels))
+    return cam, frames, C.fit_background([f[0] for f in frames], V1)
+
+
+def test_curtain_strip_at_the_border_is_not_kept(curtain_scene):
+    _, frames, bg = curtain_scene
+    for depth, labels in frames:
+        assert (labels == CURTAIN_LABEL)[:, 0].any()          # the strip is at the border
+        cf = C.clean_frame(depth, V1, bg)
+        kept, extra = _score(cf.mask, labels)
+        assert (cf.mask & (labels == CURTAIN_LABEL)).sum() == 0
+        assert kept > 0.9 and extra < 0.02, (kept, extra)
+
+
+def test_kinect_v1_noise_thick_planes(curtain_scene):
+    cam, frames, bg = curtain_scene
+    # the noise model found from the frames: the simulated sensor's random error and
+    # disparity step at 3 m (1.425e-3 z^2 and 2.87e-3 z^2 / sqrt(12): 15 mm)
+    true3 = np.hypot(1.425e-3, 2.87e-3 / np.sqrt(12)) * 9
+    assert 0.6 * true3 < bg.noise.sigma(3.0) < 1.5 * true3, bg.noise
+    # floor and wall found though several cm thick; the floor is the camera's
+    floor = bg.floor_plane
+    assert np.degrees(np.arccos(floor[:3] @ cam.up())) < 2.0
+    assert abs(floor[3] - cam.height) < 0.04
+    depth, labels = frames[0]
+    cf = C.clean_frame(depth, V1, bg)
+    assert ((labels[cf.mask] == 2) | (labels[cf.mask] == 3)).mean() < 0.01  # no floor/wall
+
+
+def test_wall_only_frame_raises_a_clear_message():
+    """A wall 4.9 m wide at 3.1 to 3.7 m (angled), a floor, no person: with its planes
+    removed nothing is left; with no plane removed the wall and floor are no person."""
+    cam = Camera(1.0, 5.0, 0.0)
+    wall = [p for p in room_props(cam, 3.4, 7.0) if p.name == "wall"][0]
+    V = wall.vertices.copy()
+    V[:, 0] = np.clip(V[:, 0], -2.45, 2.45)                  # 4.9 m wide
+    floor = [p for p in room_props(cam, 3.4, 7.0) if p.name == "floor"][0]
+    depth, _ = Renderer(K).render([(V, wall.faces, 3), (floor.vertices, floor.faces, 2)],
+                                  np.random.default_rng(0), NoiseModel())
+    depth = depth.astype(np.float32)
+    with pytest.raises(C.NoPersonError, match="no person"):
+        C.clean_frame(depth, K, C.fit_background([depth], K))
+    with pytest.raises(C.NoPersonError, match=r"no person in view.*(wide|planar|tall)"):
+        C.clean_frame(depth, K, C.Background(np.zeros((0, 4))))
+    ok, why = C.is_plausible_person(K.back_project(depth), cam.floor_plane())
+    assert not ok and "not a person" in why
+
+
+def test_tilted_rolled_camera_floor_found():
+    cam = Camera(2.0, 30.0, 12.0)                 # pitched 30 deg down, rolled 12 deg
+    V, F, J = _body("dev_m_elder", 0, cam, 0.0, 2.6, 30.0)
+    props = room_props(cam, 3.8, 20.0)
+    depth, labels = Renderer(K).render([(V, F, BODY_LABEL)] + [(p.vertices, p.faces, p.label)
+                                                             for p in props],
+                                       np.random.default_rng(1), NoiseModel())
+    depth = depth.astype(np.float32)
+    bg = C.fit_background([depth], K)
+    floor = bg.floor_plane
+    assert floor is not None
+    assert np.degrees(np.arccos(floor[:3] @ cam.up())) < 1.0
+    assert abs(floor[3] - cam.height) < 0.02
+    cf = C.clean_frame(depth, K, bg)
+    kept, extra = _score(cf.mask, labels)
+    assert kept > 0.9 and extra < 0.02, (kept, extra)
+    ok, why = C.is_plausible_person(cf.points, floor, bg.noise)
+    assert ok, why
+
+
+def test_second_person_tracker_picks_the_subject():
+    cam = Camera(1.0, 6.0, 0.0)
+    Va, Fa, Ja = _body("dev_teen", 0, cam, -0.45, 2.8, 10.0)
+    Vb, Fb, Jb = _body("dev_m_elder", 3, cam, 0.45, 3.0, -20.0)
+    props = room_props(cam, 4.3, 0.0)
+    meshes = [(Va, Fa, OTHER_LABEL), (Vb, Fb, BODY_LABEL)] + \
+        [(p.vertices, p.faces, p.label) for p in props]
+    depth, labels = Renderer(K).render(meshes, np.random.default_rng(2), NoiseModel())
+    depth = depth.astype(np.float32)
+    bg = C.fit_background([depth], K)
+    cf = C.clean_frame(depth, K, bg, skeleton=Jb)        # the tracker follows the elder
+    kept, extra = _score(cf.mask, labels)
+    assert kept > 0.9 and extra < 0.02, (kept, extra)
+    assert any("1 other people in view" in n for n in cf.notes), cf.notes
+    alone = C.clean_frame(depth, K, bg)                  # no tracker: a note says so
+    assert any("tracker skeleton would pick" in n for n in alone.notes), alone.notes
+    assert max(_score(alone.mask, labels, lab)[0] for lab in (BODY_LABEL, OTHER_LABEL)) > 0.9
+
+
+def test_box_touching_the_feet_left_out_with_a_tracker():
+    """A 0.3 m box on the floor against the right foot (2 cm apart): one object in depth.
+    The tracker's bones keep the body and drop most of the box; the part of the box
+    within a bone's reach (foot half-width + 10 cm tracker error) stays. Measured: 72%
+    of the box dropped, 96% of the body kept."""
+    from depth_pose.core.synth_scene import box_prop
+
+    cam = Camera(1.0, 6.0, 0.0)
+    V, F, J = _body("dev_m_elder", 0, cam, 0.0, 2.7)
+    box = box_prop(cam, (0.48, 2.62), (0.3, 0.35, 0.3), 20.0)
+    props = room_props(cam, 4.0, 0.0)
+    depth, labels = Renderer(K).render([(V, F, BODY_LABEL), (box.vertices, box.faces, 4)]
+                                       + [(p.vertices, p.faces, p.label) for p in props],
+                                       np.random.default_rng(3), NoiseModel())
+    depth = depth.astype(np.float32)
+    bg = C.fit_background([depth], K)
+    alone = C.clean_frame(depth, K, bg)
+    assert (alone.mask & (labels == 4)).sum() > 0.8 * (labels == 4).sum()   # merged
+    cf = C.clean_frame(depth, K, bg, skeleton=J)
+    kept, extra = _score(cf.mask, labels)
+    assert kept > 0.93, kept
+    assert (cf.mask & (labels == 4)).sum() < 0.4 * (labels == 4).sum()
+    assert any("tracker's bones" in n for n in cf.notes), cf.notes
+
+
+def test_plausibility_of_points():
+    cam = Camera(1.0, 0.0, 0.0)
+    V, F, J = _body("dev_teen", 0, cam, 0.0, 2.5)
+    depth, _ = Renderer(K).render([(V, F, 1)])
+    pts = K.back_project(depth)
+    ok, why = C.is_plausible_person(pts, cam.floor_plane())
+    assert ok, why
+    wall = np.stack(np.meshgrid(np.linspace(-2, 2, 80), np.linspace(-1.5, 0.9, 50)), -1).reshape(-1, 2)
+    wall = np.column_stack([wall, np.full(len(wall), 3.5)])
+    ok, why = C.is_plausible_person(wall, cam.floor_plane())
+    assert not ok and "wall" in why
