@@ -185,13 +185,49 @@ def _png(path, depth, mask, body):
     Image.fromarray(rgb).save(path)
 
 
+def calibrate(names):
+    """The plausibility measures of true body pixels (noise-free, 2.8 m, camera 1 m
+    high) for every pose at four turns: what person_width, planar_relief and box_fill
+    must admit."""
+    from depth_pose.core.depth_noise import KINECT_V2_NOISE
+    ren = Renderer(KINECT_V2)
+    cam = Camera(1.0, 5.0, 0.0)
+    rows = []
+    for name in names:
+        for pose in range(15):
+            for yaw in (0, 45, 90, 135):
+                V, F, _ = body_mesh(name, pose, cam, 0.0, 2.8, yaw)
+                depth, labels = ren.render([(V, F, BODY)])
+                pts = KINECT_V2.back_project(np.where(labels == BODY, depth, 0))
+                p = C.person_plausibility(pts, cam.floor_plane(), noise=KINECT_V2_NOISE)
+                fill = p.terms["boxy"]
+                rows.append((name, pose, yaw, p.height, p.width,
+                             np.sqrt(max(p.thickness ** 2 - KINECT_V2_NOISE.sigma(2.8) ** 2, 0)),
+                             p.score, p.reason))
+    arr = np.array([r[3:7] for r in rows], float)
+    for k, what in enumerate(("height", "width", "relief", "score")):
+        i, j = int(np.argmin(arr[:, k])), int(np.argmax(arr[:, k]))
+        print(f"{what:7s} min {arr[i, k]:.3f} ({rows[i][0]} pose {rows[i][1]} yaw {rows[i][2]})"
+              f"  max {arr[j, k]:.3f} ({rows[j][0]} pose {rows[j][1]} yaw {rows[j][2]})"
+              f"  P5 {np.percentile(arr[:, k], 5):.3f}")
+    bad = [r for r in rows if r[7] or r[6] < 0.5]
+    print(f"{len(rows)} views, {len(bad)} scoring under 0.5:")
+    for r in bad[:20]:
+        print("   ", r[0], "pose", r[1], "yaw", r[2], f"score {r[6]:.2f}", r[7])
+
+
 def main():
     ap = argparse.ArgumentParser()
+    ap.add_argument("--calibrate", action="store_true",
+                    help="print the plausibility measures of the calibration bodies")
     ap.add_argument("--bodies", default=",".join(sorted(p.stem for p in BODIES.glob("*.npz"))))
     ap.add_argument("--scenes", default="room,angled,clutter,two,tilted")
     ap.add_argument("--sensors", default="v2,v1")
     ap.add_argument("--png", default=None)
     args = ap.parse_args()
+    if args.calibrate:
+        calibrate([n for n in args.bodies.split(",") if n not in HELD_OUT])
+        return
     print(f"{'scene':8s} {'sensor':6s} {'body':20s} {'ok':>5s} {'ms/frame':>9s} {'bg ms':>7s}  noise / notes")
     table = {}
     for kind in args.scenes.split(","):

@@ -64,16 +64,17 @@ class CleanSettings:
       person_height (lo, hi): m along the floor normal the body spans; below/above
       these the height term falls linearly to 0 over person_height_ramp.
       person_width: P5-P95 horizontal extent (m) where the width term starts to fall,
-      reaching 0 at person_width_max (a T-pose measures about 1.2 m, see bench_clean).
+      reaching 0 at person_width_max (the widest of 360 views of the six calibration
+      bodies, 15 poses at 4 turns, is a lunge side-on at 1.20 m: bench_clean --calibrate).
       floor_gap: the lowest point may float this far above the floor (a foot raised).
       planar_relief: (lo, hi) m, a candidate whose relief (s.d. off its best plane, noise
-      removed) is under lo is a slab; a person's is over 2 cm seen from any side (see
-      bench_clean's calibration table).
+      removed) is under lo is a slab; a person's is 3.0 cm or more over the same 360
+      views (bench_clean --calibrate), a wall's is the noise's residual, under 5 mm.
       strip_aspect: a candidate at the left/right image border taller than this many
       times its width is a strip (a curtain, a door edge), not a person.
       box_fill: (lo, hi), a candidate filling more than lo of its bounding rectangle (seen
       along its widest horizontal axis) scores less, down to 0.3 from hi: a box, a
-      cabinet; a body's silhouette fills 0.45-0.75 of it (bench_clean's table).
+      cabinet; no view of the calibration bodies scores under 0.995 with it.
       min_score: a candidate scoring below this is not a person.
     split_min_width: a candidate is split into two people side by side only when each
       half is wider than this (a shoulder breadth, 0.32 m for a small adult): a raised

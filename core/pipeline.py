@@ -99,12 +99,14 @@ def run_pipeline(capture_dir: Path, out_dir: Path, settings: PipelineSettings = 
 
 
 def pose_background(capture: Capture, messages: list[str] | None = None, count: int = 3):
-    """Floor and wall planes for the pose frames (static camera), from the first
-    ``count`` pose frames that can be read; unreadable ones are skipped (their own
-    entries report the problem later)."""
-    from .clean import NO_BACKGROUND, fit_background
+    """Floor and wall planes, depth noise and static background for the pose frames
+    (static camera), from the first ``count`` pose frames that can be read (unreadable
+    ones are skipped: their own entries report the problem later); the first tracker
+    skeleton's vertical, if any, tells the floor."""
+    from .clean import NO_BACKGROUND, fit_background, skeleton_up
 
     depths = []
+    up = None                       # the tracker's vertical finds the floor in any tilt
     for frame in capture.poses:
         try:
             depth = capture.depth(frame)
@@ -112,13 +114,15 @@ def pose_background(capture: Capture, messages: list[str] | None = None, count: 
             continue
         if (depth > 0).any():
             depths.append(depth)
+            if up is None:
+                up = skeleton_up(_frame_tracker(capture, frame)[0])
         if len(depths) == count:
             break
     if not depths:
         if messages is not None:
             messages.append("no readable pose frame to find the floor and walls in")
         return NO_BACKGROUND
-    return fit_background(depths, capture.intrinsics)
+    return fit_background(depths, capture.intrinsics, up=up)
 
 
 def _standard_pose_skeleton(capture: Capture, messages: list[str]) -> np.ndarray | None:

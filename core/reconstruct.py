@@ -36,7 +36,7 @@ import numpy as np
 
 from .capture import Capture, Intrinsics
 from .clean import (Background, CleanFrame, CleanSettings, NoPersonError, clean_frame,
-                    curvature_sample, fit_background)
+                    curvature_sample, fit_background, skeleton_up)
 from .errors import DepthPoseError
 
 Progress = Callable[[float, str], bool]
@@ -214,7 +214,15 @@ def _reconstruct(capture: Capture, settings: ReconstructSettings,
     depths = {i: capture.depth(frames[i]) for i in spread}
     readings = np.concatenate([d[d > 0] for d in depths.values()])
     median_reading = float(np.median(readings)) if len(readings) else float("nan")
-    background = fit_background([depths[i] for i in spread], intr, settings.clean)
+    # the standard-pose tracker skeleton (turntable frame 0), if any, tells the floor
+    skeleton0 = None
+    if frames[0].skeleton is not None:
+        try:
+            skeleton0 = capture.skeleton(frames[0]).joints
+        except DepthPoseError:
+            pass
+    background = fit_background([depths[i] for i in spread], intr, settings.clean,
+                                up=skeleton_up(skeleton0))
     cleaned: dict[int, FrameView] = {}
 
     def view(cf: CleanFrame, i: int) -> FrameView:
@@ -223,7 +231,8 @@ def _reconstruct(capture: Capture, settings: ReconstructSettings,
     for k, i in enumerate(chosen):
         try:
             depth = depths.pop(i) if i in depths else capture.depth(frames[i])
-            cleaned[i] = view(clean_frame(depth, intr, background, settings.clean, seed=i), i)
+            cleaned[i] = view(clean_frame(depth, intr, background, settings.clean, seed=i,
+                                          skeleton=skeleton0 if i == 0 else None), i)
         except NoPersonError as exc:
             rejected.append((frames[i].index, f"{frames[i].depth.name}: {exc}"))
         tick(0.2 * (k + 1) / len(chosen), f"cleaning {len(chosen)} of {len(frames)} turntable frames")
