@@ -216,6 +216,13 @@ def calibrate(names):
         print("   ", r[0], "pose", r[1], "yaw", r[2], f"score {r[6]:.2f}", r[7])
 
 
+def _noise(bg):
+    """The background's noise model, if this version of core.clean has one (the bench
+    also runs on older versions, for comparison)."""
+    noise = getattr(bg, "noise", None)
+    return noise.describe() if noise is not None else "no noise model"
+
+
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--calibrate", action="store_true",
@@ -237,7 +244,7 @@ def main():
                 table[(kind, sensor, name)] = frac
                 tag = " (held out)" if name in HELD_OUT else ""
                 print(f"{kind:8s} {sensor:6s} {name + tag:20s} {frac:5.2f} {ms:9.1f} {ms_bg:7.0f}  "
-                      f"{bg.noise.describe()}; planes {len(bg.planes)} floor {bg.floor}", flush=True)
+                      f"{_noise(bg)}; planes {len(bg.planes)} floor {bg.floor}", flush=True)
                 for m in msgs:
                     if m.startswith("FAIL") or "person-like" in m or "other people" in m:
                         print("    ", m[:200])

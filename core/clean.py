@@ -1,15 +1,29 @@
 """Depth frame cleaning (paper 1.2): from a raw depth frame to the person's points.
 
-Steps, in order: depth-range cut; removal of the floor and wall planes (fitted once
-per capture by RANSAC, :func:`fit_background`, then applied per frame as a per-pixel
-signed distance, about 1 ms); flying-pixel / outlier removal on the organized grid;
-the person as the largest connected cluster of the grid with depth continuity
-(a chair or a second object becomes a cluster of its own); filling of small holes
-of missing readings; back-projection; normals; triangulation of the organized grid
-that rejects edges across depth jumps (mixed pixels); curvature-adaptive sampling.
+Once per capture (:func:`fit_background`, static camera): the depth noise sigma(z)
+from the frames themselves (core.depth_noise), the floor and wall planes (RANSAC with
+bands of k sigma(z); a plane must be one large connected sheet that hides nothing;
+the floor is the one within a cone of "up", the tracker's if there is one, that
+nothing lies below), and the static background depth (what most frames agree on).
 
-Everything per frame is vectorised numpy/scipy on the pixel grid; open3d is used
-only by :func:`fit_background` (imported there). Camera space is OpenCV, metres.
+Per frame: depth-range cut; removal of the planes as a per-pixel signed distance
+(walls only where they were seen); flying-pixel / outlier removal on the organized
+grid; connected clusters with depth continuity (thresholds from sigma(z)), grouped
+when they touch; every candidate scored by person plausibility
+(:func:`person_plausibility`: height along the floor normal, width, relief beyond the
+noise, standing on the floor, not a strip at the border, not a box) times the cues
+the capture has (tracker skeleton, previous position, static background, size,
+image centre); two people side by side split at the dip between their heads; the
+best one kept, its far limbs joined (or, with a tracker, the groups along its bones)
+and what is not body trimmed (static background on its outline; with a tracker,
+pixels out of its bones' reach). Nothing person-like raises :class:`NoPersonError`
+saying what was seen. Then filling of small holes of missing readings;
+back-projection; normals; triangulation of the organized grid that rejects edges
+across depth jumps (mixed pixels); curvature-adaptive sampling.
+
+Everything per frame is vectorised numpy/scipy on the pixel grid (loops run over a
+handful of candidates); open3d is used only by :func:`fit_background` (imported
+there). Camera space is OpenCV, metres.
 """
 from __future__ import annotations
 
@@ -76,6 +90,7 @@ class CleanSettings:
       along its widest horizontal axis) scores less, down to 0.3 from hi: a box, a
       cabinet; no view of the calibration bodies scores under 0.995 with it.
       min_score: a candidate scoring below this is not a person.
+      max_candidates: only the largest this many objects (visible area) are scored.
     split_min_width: a candidate is split into two people side by side only when each
       half is wider than this (a shoulder breadth, 0.32 m for a small adult): a raised
       pair of hands also makes two peaks, but the halves of one body are narrower.
@@ -124,6 +139,7 @@ class CleanSettings:
     limb_reach: float = 0.45
     strip_aspect: float = 6.0
     min_score: float = 0.05
+    max_candidates: int = 12
     skeleton_trim: float = 0.1
     hole_max_pixels: int = 64
     sample_fraction: float = 0.05
@@ -541,9 +557,10 @@ def person_plausibility(points: np.ndarray, floor_plane: np.ndarray | None = Non
 
     s = settings
     noise = KINECT_V1_NOISE if noise is None else noise
-    q = np.asarray(points, dtype=np.float64)
-    if len(q) > 3000:
-        q = q[:: len(q) // 3000]
+    q = np.asarray(points)
+    if len(q) > 1200:               # 1200 points: percentiles to about 3% of the extent
+        q = q[:: len(q) // 1200]
+    q = q.astype(np.float64)
     if len(q) < 10:
         return Plausibility(0, 0, 0, 0, None, {}, 0.0, "fewer than 10 points")
     if floor_plane is not None:
@@ -710,16 +727,19 @@ def choose_person(depth: np.ndarray, labels: np.ndarray, count: int, intrinsics:
         raise NoPersonError(f"no person in view: the largest object left after removing the "
                             f"floor and walls covers {area.max(initial=0):.3f} m^2 "
                             f"(a person needs {settings.min_person_area} m^2)")
+    cand = cand[np.argsort(-area[cand])][:settings.max_candidates]
     h_img, w_img = intrinsics.height, intrinsics.width
     v_off = 0 if box is None else box[0].start
     u_off = 0 if box is None else box[1].start
     vv, uu = np.nonzero(on)
     vv = vv + v_off
     uu = uu + u_off
-    pts = (_rays(intrinsics) if rays is None else rays)[on] * z[:, None]
-    order = np.argsort(lab, kind="stable")
-    starts = np.searchsorted(lab[order], cand)
-    ends = np.searchsorted(lab[order], cand, side="right")
+    rays_on = (_rays(intrinsics) if rays is None else rays)[on]
+
+    class _Pts:                                  # points of the pixels asked for only
+        def __getitem__(self, i):
+            return rays_on[i] * z[i][:, None]
+    pts = _Pts()
     joints = None
     if skeleton is not None:
         sk_ = np.asarray(skeleton, dtype=np.float64)
@@ -731,13 +751,13 @@ def choose_person(depth: np.ndarray, labels: np.ndarray, count: int, intrinsics:
     fup = None if floor_plane is None else floor_plane[:3]
     up_ = fup if fup is not None else (np.array([0.0, -1.0, 0.0]) if up is None else up)
     results = []
-    groups = [order[s0:s1] for s0, s1 in zip(starts, ends)]
+    groups = [np.flatnonzero(lab == c) for c in cand]
     k = 0
     while k < len(groups):                            # a handful of candidates
         idx = groups[k]
         c = k
         k += 1
-        step = max(len(idx) // 2000, 1)
+        step = max(len(idx) // 1200, 1)
         sub = idx[::step]
         q = pts[sub]
         cut = bool((vv[idx].min() == 0) | (vv[idx].max() == h_img - 1))
@@ -747,7 +767,8 @@ def choose_person(depth: np.ndarray, labels: np.ndarray, count: int, intrinsics:
         if p.ok and floor_plane is not None and p.width > 0.6 and not cut:
             cutp = _split_people(q, up_, floor_plane)
             if cutp is not None:
-                sides = [pts[idx] @ cutp[:3] < cutp[3], pts[idx] @ cutp[:3] >= cutp[3]]
+                along_cut = pts[idx] @ cutp[:3]
+                sides = [along_cut < cutp[3], along_cut >= cutp[3]]
                 if not all(_head_on_top(pts[idx[m]], up_, cutp[:3]) for m in sides):
                     cutp = None
             if cutp is not None:
@@ -1046,7 +1067,9 @@ def clean_frame(depth: np.ndarray, intrinsics: Intrinsics, background: Backgroun
     joints (NaN = absent), to keep a body the depth splits in one piece. surface=False
     skips what only meshing and reconstruction need (normals, curvature, grid
     triangles, the curvature sample: left empty), for the per-frame fit. Raises
-    NoPersonError when nothing person-sized is left.
+    NoPersonError when nothing person-like is left (the message says what the largest
+    object looked like: "planar, 4.9 m wide: a wall?"). notes say when several people
+    were seen, and which was kept.
     """
     depth = np.asarray(depth, dtype=np.float32)
     h, w = depth.shape
@@ -1199,7 +1222,7 @@ def _drop_static(person: np.ndarray, depth: np.ndarray, static_crop: np.ndarray,
     zz = depth
     st = (static_crop > 0) & (np.abs(static_crop - zz) < settings.static_k * noise.sigma(zz)) & person
     n = int(st.sum())
-    if n == 0 or n > 0.5 * person.sum():
+    if n < 50 or n > 0.5 * person.sum():
         return person, 0
     st = ndimage.binary_opening(st, iterations=1)
     lab, k = ndimage.label(st)
