@@ -93,6 +93,9 @@ def test_background_finds_floor_and_wall(scene):
     assert walls and min(abs(p[3] - WALL_Z) for p in walls) < 0.03
     # the person's flank or the box top is never taken for a wall
     assert all(p[3] > 3.5 for p in walls)
+    # the noise found from the frame, at the person's depth (0.6 + 0.25 z^2 mm simulated)
+    truth = 0.0006 + 0.00025 * PERSON[1] ** 2
+    assert 0.7 * truth < bg.noise.sigma(PERSON[1]) < 1.4 * truth, bg.noise
 
 
 def test_person_is_kept_and_the_box_is_not(scene):
