@@ -56,8 +56,9 @@ class CleanSettings:
       and never under plane_distance (1.5 cm: soles, socks and the mixed pixels where a
       foot meets the floor).
     max_planes: planes (floor, walls, doors, cabinet fronts) looked for; a plane must hold
-      min_plane_fraction of the background points, span min_plane_extent (std of its
-      inliers along its 2nd axis, 0.3 m: a uniform strip 1 m wide) and hide nothing: at
+      min_plane_fraction of the background points, span min_plane_extent (s.d. of its
+      inliers along its 2nd axis, 0.25 m: a uniform strip 0.87 m wide, a door; a
+      person's back is 0.1-0.15) and twice that along its 1st, and hide nothing: at
       most max_behind of the readings inside its image footprint may lie behind it (a
       plane through a row of people has the room behind it; a wall does not).
     floor_cone_deg: the floor's normal lies within this of "up" (the tracker's, else the
@@ -117,7 +118,7 @@ class CleanSettings:
     plane_k: float = 3.0
     max_planes: int = 6
     min_plane_fraction: float = 0.03
-    min_plane_extent: float = 0.3
+    min_plane_extent: float = 0.25
     max_behind: float = 0.1
     floor_cone_deg: float = 60.0
     grazing_deg: float = 80.0
@@ -343,7 +344,7 @@ def fit_background(depths, intrinsics: Intrinsics, settings: CleanSettings = Cle
             continue
         qi = qi - qi.mean(axis=0)
         extent = np.sqrt(np.linalg.eigvalsh(qi.T @ qi / len(qi)))  # ascending
-        if extent[1] < settings.min_plane_extent:
+        if extent[1] < settings.min_plane_extent or extent[2] < 2 * settings.min_plane_extent:
             continue
         inside = mask[on]
         # an opaque background surface hides what is behind it: inside its (closed)
@@ -1173,16 +1174,19 @@ def _join_limbs(person: np.ndarray, labels: np.ndarray, count: int, depth: np.nd
     within limb_reach of the person's vertical axis (a far leg or arm seen side-on),
     unless planar or static background. Returns (mask, groups added)."""
     added = 0
-    pz = depth[person].astype(np.float64)
-    ppts = rays[person] * pz[:, None]
-    axis_c = ppts.mean(axis=0)
+    pv, pu = np.nonzero(person)
+    pv, pu = pv[::7], pu[::7]
+    axis_c = (rays[pv, pu] * depth[pv, pu][:, None].astype(np.float64)).mean(axis=0)
     win = _bbox(person, 6, *person.shape)          # the contact ring lies in here
     pw, lw, dw = person[win], labels[win], depth[win]
     ring = ndimage.binary_dilation(pw, iterations=3) & ~pw & (lw >= 0)
     if not ring.any():
         return person, 0
-    near_depth = ndimage.grey_dilation(np.where(pw, dw, 0), size=9)
-    for c in np.unique(lw[ring]):                      # a few touching groups
+    near_depth = ndimage.grey_dilation(np.where(pw, dw, 0), size=7)   # covers the ring
+    sizes = np.bincount(labels[labels >= 0], minlength=count)
+    touching = np.unique(lw[ring])
+    touching = touching[sizes[touching] >= 30]         # not speckle
+    for c in touching:                                 # a few touching groups
         if pw[lw == c].any():
             continue
         contact = ring & (lw == c)
