@@ -42,13 +42,14 @@ def run(root: Path):
         if not frames:
             continue
         sk = [cap.skeleton(f).joints if f.skeleton is not None else None for f in frames]
+        first = sk[0] if seq == "turntable" else next((s for s in sk if s is not None), None)
+        # older versions of core.clean (run for comparison) take no vertical
+        up = {"up": C.skeleton_up(first)} if hasattr(C, "skeleton_up") else {}
         if seq == "turntable":
             spread = np.linspace(0, len(frames) - 1, min(5, len(frames))).astype(int)
-            bg = C.fit_background([cap.depth(frames[i]) for i in spread], intr,
-                                  up=C.skeleton_up(sk[0]))
+            bg = C.fit_background([cap.depth(frames[i]) for i in spread], intr, **up)
         else:
-            bg = C.fit_background([cap.depth(f) for f in frames[:3]], intr,
-                                  up=C.skeleton_up(next((s for s in sk if s is not None), None)))
+            bg = C.fit_background([cap.depth(f) for f in frames[:3]], intr, **up)
         ok, ok_edge, raised, times, fails = 0, 0, 0, [], []
         for k, f in enumerate(frames):
             depth = cap.depth(f)
