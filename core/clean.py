@@ -732,15 +732,19 @@ def choose_person(depth: np.ndarray, labels: np.ndarray, count: int, intrinsics:
     h_img, w_img = intrinsics.height, intrinsics.width
     v_off = 0 if box is None else box[0].start
     u_off = 0 if box is None else box[1].start
-    vv, uu = np.nonzero(on)
-    vv = vv + v_off
-    uu = uu + u_off
-    rays_on = (_rays(intrinsics) if rays is None else rays)[on]
+    flat = np.flatnonzero(on)                    # pixel of each on-pixel, row-major
+    wc = labels.shape[1]
+    rays_flat = (_rays(intrinsics) if rays is None else rays).reshape(-1, 3)
 
-    class _Pts:                                  # points of the pixels asked for only
+    class _Lazy:                                 # image rows / columns / points of the
+        def __init__(self, f):                   # on-pixels asked for only
+            self.f = f
+
         def __getitem__(self, i):
-            return rays_on[i] * z[i][:, None]
-    pts = _Pts()
+            return self.f(i)
+    vv = _Lazy(lambda i: flat[i] // wc + v_off)
+    uu = _Lazy(lambda i: flat[i] % wc + u_off)
+    pts = _Lazy(lambda i: rays_flat[flat[i]] * z[i][:, None])
     joints = None
     if skeleton is not None:
         sk_ = np.asarray(skeleton, dtype=np.float64)
@@ -761,8 +765,9 @@ def choose_person(depth: np.ndarray, labels: np.ndarray, count: int, intrinsics:
         step = max(len(idx) // 1200, 1)
         sub = idx[::step]
         q = pts[sub]
-        cut = bool((vv[idx].min() == 0) | (vv[idx].max() == h_img - 1))
-        side = bool((uu[idx].min() == 0) | (uu[idx].max() == w_img - 1))
+        vi, ui = vv[idx], uu[idx]
+        cut = bool((vi.min() == 0) | (vi.max() == h_img - 1))
+        side = bool((ui.min() == 0) | (ui.max() == w_img - 1))
         p = person_plausibility(q, floor_plane, up_, noise, settings, cut_off=cut,
                                 side_strip=side)
         if p.ok and floor_plane is not None and p.width > 0.6 and not cut:
@@ -783,7 +788,7 @@ def choose_person(depth: np.ndarray, labels: np.ndarray, count: int, intrinsics:
                     continue
         garea = float(np.sum(z[idx] ** 2)) / (intrinsics.fx * intrinsics.fy)
         cues = {"size": min(1.0, garea / 0.3) ** 0.5}
-        cues["centre"] = 1.0 - 0.3 * min(1.0, abs(uu[idx].mean() - intrinsics.cx) / (w_img / 2))
+        cues["centre"] = 1.0 - 0.3 * min(1.0, abs(ui.mean() - intrinsics.cx) / (w_img / 2))
         if joints is not None:
             d = np.sqrt(((joints[:, None, :] - q[None, :, :]) ** 2).sum(-1)).min(axis=1)
             cues["tracker"] = 0.1 + 0.9 * float(np.mean(d < 0.2))
