@@ -68,7 +68,8 @@ def curtain(cam, x, z0, z1, waves=6, amp=0.06):
     bot = np.stack([xx, np.full_like(t, cam.height), zz], -1)
     V = np.concatenate([top, bot])
     n = len(t)
-    F = [[i, i + 1, n + i] for i in range(n - 1)] + [[i + 1, n + i + 1, n + i] for i in range(n - 1)]
+    F = [[i, i + 1, n + i] for i in range(n - 1)] + \
+        [[i + 1, n + i + 1, n + i] for i in range(n - 1)]
     return cam.to_camera(V), np.array(F)
 
 
@@ -88,7 +89,8 @@ def scene_meshes(kind, name, pose, yaw, cam_seed):
         cam = Camera(2.0, 30.0, 12.0)
         dist = 2.6
     else:
-        cam = Camera(float(rng.uniform(0.8, 1.3)), float(rng.uniform(0, 12)), float(rng.uniform(-3, 3)))
+        cam = Camera(float(rng.uniform(0.8, 1.3)), float(rng.uniform(0, 12)),
+                     float(rng.uniform(-3, 3)))
         dist = float(rng.uniform(2.4, 3.4))
     V, F, J = body_mesh(name, pose, cam, 0.0, dist, yaw)
     meshes = [(V, F, BODY)]
@@ -235,7 +237,8 @@ def main():
     if args.calibrate:
         calibrate([n for n in args.bodies.split(",") if n not in HELD_OUT])
         return
-    print(f"{'scene':8s} {'sensor':6s} {'body':20s} {'ok':>5s} {'ms/frame':>9s} {'bg ms':>7s}  noise / notes")
+    print(f"{'scene':8s} {'sensor':6s} {'body':20s} {'ok':>5s} {'ms/frame':>9s} {'bg ms':>7s}  "
+          "noise / notes")
     table = {}
     for kind in args.scenes.split(","):
         for sensor in args.sensors.split(","):
@@ -248,8 +251,9 @@ def main():
                 for m in msgs:
                     if m.startswith("FAIL") or "person-like" in m or "other people" in m:
                         print("    ", m[:200])
-    for group, names in (("calibration bodies", [n for n in args.bodies.split(",") if n not in HELD_OUT]),
-                         ("held-out bodies", [n for n in args.bodies.split(",") if n in HELD_OUT])):
+    bodies = args.bodies.split(",")
+    for group, names in (("calibration bodies", [n for n in bodies if n not in HELD_OUT]),
+                         ("held-out bodies", [n for n in bodies if n in HELD_OUT])):
         vals = [v for (k, s, n), v in table.items() if n in names]
         if vals:
             print(f"{group}: kept-the-person-only in {100 * np.mean(vals):.0f}% of frames")

@@ -103,8 +103,8 @@ class CleanSettings:
       is static background or planar.
     skeleton_trim: with a tracker skeleton, pixels beyond every bone's reach (the body's
       half-width about it, _BONE_RADIUS, plus this margin for the tracker's joint error,
-      up to 10 cm at the ankles for a Kinect v2, Wang et al. 2015) are dropped (a chair or a box touching the
-      legs).
+      up to 10 cm at the ankles for a Kinect v2, Wang et al. 2015) are dropped (a chair
+      or a box touching the legs).
     hole_max_pixels: holes of missing readings up to this size are filled.
     sample_fraction: share of points kept by curvature-adaptive sampling (paper: 5%).
     sample_flat_weight: sampling weight of a flat point relative to a point of mean
@@ -547,12 +547,13 @@ def person_plausibility(points: np.ndarray, floor_plane: np.ndarray | None = Non
     its feet may not show). side_strip: they reach the left or right border.
 
     Terms (each in [0, 1], multiplied): height (person_height with a linear ramp; a
-    cut-off body may be as short as a head and shoulders, 0.25 m), width, planar (from the relief, the
-    s.d. along the flattest axis with the depth noise taken out in quadrature: 0 up to
-    planar_relief[0], 1 from planar_relief[1]),
-    floor (1 within floor_gap of the floor, falling to 0.25 at 3 floor_gap: floating
-    things are shelves and door lintels), strip (0.15 for a thin tall candidate at a
-    side border). A term at 0 is a hard rejection, and the reason names it.
+    cut-off body may be as short as a head and shoulders, 0.25 m), width, planar (from
+    the relief, the s.d. along the flattest axis with the depth noise taken out in
+    quadrature: 0 up to planar_relief[0], 1 from planar_relief[1]), floor (1 within
+    floor_gap of the floor, falling to 0.25 at 3 floor_gap: floating things are shelves
+    and door lintels), strip (0.15 for a thin tall candidate at a side border), boxy
+    (down to 0.3 for a silhouette filling its bounding rectangle: a box, a cabinet). A
+    term at 0 is a hard rejection, and the reason names it.
     """
     from .depth_noise import KINECT_V1_NOISE
 
@@ -1117,7 +1118,8 @@ def clean_frame(depth: np.ndarray, intrinsics: Intrinsics, background: Backgroun
         if not person.any():
             raise NoPersonError("no person in view: nothing is left near the tracker skeleton")
     else:
-        vert = floor[:3] if floor is not None else (np.array([0.0, -1.0, 0.0]) if up is None else up)
+        vert = floor[:3] if floor is not None else \
+            (np.array([0.0, -1.0, 0.0]) if up is None else up)
         person, _ = _join_limbs(person, grouped, gcount, da, rays[box], vert, settings, noise,
                                 static_crop)
     if static_crop is not None:
@@ -1229,7 +1231,8 @@ def _drop_static(person: np.ndarray, depth: np.ndarray, static_crop: np.ndarray,
     outline), and the thin rims they leave; not when most of the person is static (a
     subject who barely moved). Returns (mask, pixels dropped)."""
     zz = depth
-    st = (static_crop > 0) & (np.abs(static_crop - zz) < settings.static_k * noise.sigma(zz)) & person
+    st = (static_crop > 0) & person & \
+        (np.abs(static_crop - zz) < settings.static_k * noise.sigma(zz))
     n = int(st.sum())
     if n < 50 or n > 0.5 * person.sum():
         return person, 0
@@ -1261,9 +1264,9 @@ def _drop_static(person: np.ndarray, depth: np.ndarray, static_crop: np.ndarray,
 
 #: Half-width (m) of the body around each bone (named by its child joint): the largest
 #: segment half-breadths of adult anthropometric tables (head with hair 0.12, chest
-#: half-depth / half-breadth 0.15, hip and buttock about the femur 0.13, thigh 0.1, calf 0.07, foot 0.05, upper arm 0.06,
-#: forearm 0.05) plus loose clothes (0.05). skeleton_trim is added for the tracker's
-#: joint error.
+#: half-depth / half-breadth 0.15, hip and buttock about the femur 0.13, thigh 0.1,
+#: calf 0.07, foot 0.05, upper arm 0.06, forearm 0.05) plus loose clothes (0.05).
+#: skeleton_trim is added for the tracker's joint error.
 _BONE_RADIUS = {"Head": 0.17, "Spine": 0.22, "HipCenter": 0.22, "ShoulderLeft": 0.12,
                 "ShoulderRight": 0.12, "ElbowLeft": 0.11, "ElbowRight": 0.11,
                 "WristLeft": 0.1, "WristRight": 0.1, "HipLeft": 0.18, "HipRight": 0.18,

@@ -306,7 +306,8 @@ def _curtain(cam, x, z0, z1, waves=6, amp=0.06):
     top = np.stack([xx, np.full_like(t, cam.height - 2.6), zz], -1)
     bot = np.stack([xx, np.full_like(t, cam.height), zz], -1)
     n = len(t)
-    F = [[i, i + 1, n + i] for i in range(n - 1)] + [[i + 1, n + i + 1, n + i] for i in range(n - 1)]
+    F = [[i, i + 1, n + i] for i in range(n - 1)] + \
+        [[i + 1, n + i + 1, n + i] for i in range(n - 1)]
     return cam.to_camera(np.concatenate([top, bot])), np.array(F), CURTAIN_LABEL
 
 
@@ -496,7 +497,8 @@ def test_plausibility_of_points():
     pts = K.back_project(depth)
     ok, why = C.is_plausible_person(pts, cam.floor_plane())
     assert ok, why
-    wall = np.stack(np.meshgrid(np.linspace(-2, 2, 80), np.linspace(-1.5, 0.9, 50)), -1).reshape(-1, 2)
+    wall = np.stack(np.meshgrid(np.linspace(-2, 2, 80), np.linspace(-1.5, 0.9, 50)), -1)
+    wall = wall.reshape(-1, 2)
     wall = np.column_stack([wall, np.full(len(wall), 3.5)])
     ok, why = C.is_plausible_person(wall, cam.floor_plane())
     assert not ok and "wall" in why
