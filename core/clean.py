@@ -638,7 +638,7 @@ def select_person(depth: np.ndarray, labels: np.ndarray, count: int, intrinsics:
                   up: np.ndarray | None = None, rays: np.ndarray | None = None,
                   skeleton: np.ndarray | None = None) -> np.ndarray:
     """(H, W) bool mask of the person; see :func:`choose_person` (this drops the notes)."""
-    return choose_person(depth, labels, count, intrinsics, settings, prior, floor, rays,
+    return choose_person(depth, labels, count, intrinsics, settings, prior, None, rays,
                          skeleton, up=up)[0]
 
 
