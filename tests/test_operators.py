@@ -575,13 +575,15 @@ def test_fit_without_bpy_says_scene_blend_was_skipped(addon, tmp_path, capsys, m
     assert not (tmp_path / "scene.blend").exists()
 
 
-def test_build_rig_from_a_selected_mesh_then_fit(bpy, scene, glue, capture):
-    """An artist's body mesh (here the capture's true body, standing on z = 0 and facing
-    -Y as in Blender's front view, with an object transform) is rigged by Build Rig
-    from Selected Mesh, left untouched, and the capture's poses are fitted with it."""
-    from depth_pose.core import synth
+def test_build_rig_from_a_selected_mesh_then_fit(bpy, scene, glue, library_capture,
+                                                 library_truth):
+    """An artist's body mesh (here the capture's true body, a held-out library body,
+    standing on z = 0 and facing -Y as in Blender's front view, with an object
+    transform) is rigged by Build Rig from Selected Mesh, left untouched, and the
+    capture's poses are fitted with it."""
+    from conftest import LIBRARY_POSES
 
-    truth = synth.read_truth(capture.parent / (capture.name + ".truth"))
+    capture, truth = library_capture[0], library_truth
     cam = truth.rest_vertices
     zup = np.stack([cam[:, 0], cam[:, 2] - cam[:, 2].mean(), -cam[:, 1]], axis=1)
     zup[:, 2] -= zup[:, 2].min()
@@ -611,14 +613,16 @@ def test_build_rig_from_a_selected_mesh_then_fit(bpy, scene, glue, capture):
     scene.depth_pose.capture_dir = str(capture)
     assert bpy.ops.depth_pose.fit_poses() == {'FINISHED'}
     state = glue.fit_state(rig.armature)
-    assert state.frames == tuple(range(POSE_FRAMES))
+    assert state.frames == tuple(range(LIBRARY_POSES))
     core_rig = _core_rig(glue, scene)
     frames, poses = importlib.import_module(
         glue.__name__.rsplit(".", 1)[0] + ".anim").read_pose_keys(rig.armature)
     err = [1000 * np.linalg.norm(sk.forward_kinematics(core_rig.rest_joints, p)[0]
                                  - truth.pose_joints[k], axis=1).mean()
            for k, p in enumerate(poses)]
-    assert np.mean(err) < 25, np.round(err, 1)      # measured 19.4 (10, 7.6, 40.7)
+    # measured 18.9 mm mean, 15.7-24.4 per frame (the fit's own error on real anatomy:
+    # the rig is the true body, its joints embedded)
+    assert np.mean(err) < 23 and max(err) < 35, np.round(err, 1)
 
 
 def _cloud_world(obj, depsgraph):
