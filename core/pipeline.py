@@ -189,7 +189,7 @@ def fit_sequence(capture: Capture, rig, background, settings: PipelineSettings,
     poses are then filtered over time (core.temporal) and their entries rewritten.
     Returns one FrameFit (or None) per frame.
     """
-    from .clean import CleanSettings, clean_frame
+    from .clean import CleanSettings, NoPersonError, clean_frame, is_plausible_person
 
     model = FitModel(rig, settings.fit)
     fits: list[FrameFit | None] = []
@@ -214,6 +214,11 @@ def fit_sequence(capture: Capture, rig, background, settings: PipelineSettings,
                 prior_centre = np.nanmean(hint, axis=0)
             cleaned = clean_frame(depth, capture.intrinsics, background, CleanSettings(),
                                   prior=prior_centre, skeleton=hint, surface=False)
+            # never fit a wall: the data points themselves must be person-like
+            person, why = is_plausible_person(cleaned.points, background.floor_plane,
+                                              background.noise, cleaned.touches_border)
+            if not person:
+                raise NoPersonError(f"{depth_rel}: {why}")
             start = choose_start(model, cleaned.points, capture.intrinsics, tracker_joints,
                                  previous.pose if previous is not None else None, settings.fit)
             result = fit_frame(model, cleaned.points, start.pose, capture.intrinsics, settings.fit,
