@@ -213,8 +213,9 @@ def _add_synth_parser(sub) -> None:
     synth.add_argument("--body", type=Path, metavar="PATH.npz",
                        help="a body-library file (faces, vertices, joints, joint_names, "
                             "pose_names) as the subject instead of a generated body")
-    synth.add_argument("--height", type=float, help="subject height in m, 1.2-2.2 "
-                                                    "(default: from the seed)")
+    synth.add_argument("--height", type=float,
+                       help="subject height in m, 1.0-2.2, under 1.5 with a child's trunk "
+                            "proportions (default: from the seed)")
     synth.add_argument("--build", type=float, help="0 thin .. 1 heavy (default: from the seed)")
     synth.add_argument("--sex", choices=("male", "female"), help="default: from the seed")
     synth.add_argument("--room", choices=ROOMS, default="default",

@@ -109,8 +109,9 @@ def _params(seed, height, build, sex) -> BodyParams:
         else:
             p = BodyParams(p.height, p.build, sex, p.arm_angle_deg)
     if height is not None:
-        if not 1.2 <= height <= 2.2:
-            raise DepthPoseError(f"height {height} m is outside 1.2-2.2 m")
+        if not 1.0 <= height <= 2.2:
+            raise DepthPoseError(f"height {height} m is outside 1.0-2.2 m (below 1.5 m the "
+                                 "body takes a child's trunk proportions, synth_body)")
         p = BodyParams(float(height), p.build, p.sex, p.arm_angle_deg)
     if build is not None:
         if not 0.0 <= build <= 1.0:

@@ -80,6 +80,29 @@ def _rot(axis, deg):
     return Rotation.from_rotvec(_unit(axis) * np.radians(deg)).as_matrix()
 
 
+#: Children: below CHILD_FROM m the trunk's joint heights (fractions of stature) move
+#: toward a child's. Sitting height / stature is about 0.52 in adults and 0.57 at
+#: 1.0 m stature (age ~4; Fredriks et al. 2005, Dutch growth references), so the hips
+#: drop by up to CHILD_HIP_DROP of stature at 1.0 m; the neck base drops by
+#: CHILD_NECK_DROP so the (allometrically larger, ``s ** 0.35``) head keeps a short
+#: neck (4 cm at 1.0 m). Linear in stature between 1.5 m and 1.0 m. Arm and leg segment
+#: lengths keep the adult fractions (a child's arms are a few per cent shorter: not
+#: modelled), and the trunk's widths keep their adult shapes.
+CHILD_FROM = 1.5
+CHILD_HIP_DROP = 0.05
+CHILD_NECK_DROP = 0.045
+
+
+def _child_heights(H):
+    """A map of adult joint-height fractions to this stature's (identity from 1.5 m)."""
+    c = float(np.clip((CHILD_FROM - H) / (CHILD_FROM - 1.0), 0.0, 1.0))
+    if c == 0.0:
+        return lambda f: f
+    xs = [0.0, 0.039, 0.507, 0.815, 1.0]
+    ys = [0.0, 0.039, 0.507 - CHILD_HIP_DROP * c, 0.815 - CHILD_NECK_DROP * c, 1.0]
+    return lambda f: float(np.interp(f, xs, ys))
+
+
 def _layout(p: BodyParams) -> dict:
     """Joint positions (body frame) and the shape numbers the primitives use."""
     H = p.height
@@ -92,22 +115,23 @@ def _layout(p: BodyParams) -> dict:
     belly = (0.80 + 0.65 * b) * rs
     shoulder_w = (0.097 if fem else 0.105) * H
     hip_w = (0.054 if fem else 0.050) * H
+    vm = _child_heights(H)
 
     jt = np.zeros((sk.NUM_JOINTS, 3))
-    jt[J["ShoulderCenter"]] = (0.0, 0.815 * H, -0.012 * s)
+    jt[J["ShoulderCenter"]] = (0.0, vm(0.815) * H, -0.012 * s)
     head_half = np.array([0.076, 0.113, 0.098]) * s ** 0.35 * (0.96 if fem else 1.0)
     jt[J["Head"]] = (0.0, H - head_half[1], 0.004 * s)
-    jt[J["Spine"]] = (0.0, 0.665 * H, -0.030 * s)
-    jt[J["HipCenter"]] = (0.0, 0.522 * H, -0.012 * s)
+    jt[J["Spine"]] = (0.0, vm(0.665) * H, -0.030 * s)
+    jt[J["HipCenter"]] = (0.0, vm(0.522) * H, -0.012 * s)
     alpha = np.radians(p.arm_angle_deg)
     for side, sgn in (("Left", 1.0), ("Right", -1.0)):
-        sh = np.array([sgn * shoulder_w, 0.795 * H, -0.015 * s])
+        sh = np.array([sgn * shoulder_w, vm(0.795) * H, -0.015 * s])
         d1 = _unit([sgn * np.sin(alpha), -np.cos(alpha), 0.06])
         el = sh + 0.186 * H * d1
         d2 = _unit(d1 + np.array([0.0, 0.0, 0.18]) - sgn * np.array([0.05, 0.0, 0.0]))
         wr = el + 0.146 * H * d2
         jt[J["Shoulder" + side]], jt[J["Elbow" + side]], jt[J["Wrist" + side]] = sh, el, wr
-        hip = np.array([sgn * hip_w, 0.507 * H, 0.0])
+        hip = np.array([sgn * hip_w, vm(0.507) * H, 0.0])
         ankle = np.array([sgn * (hip_w + 0.035 * H), 0.039 * H, -0.005 * s])
         leg = ankle - hip
         knee = hip + 0.54 * leg + np.array([0.0, 0.0, 0.008 * s])
@@ -117,7 +141,7 @@ def _layout(p: BodyParams) -> dict:
         jt[J["Hip" + side]], jt[J["Knee" + side]] = hip, knee
         jt[J["Ankle" + side]], jt[J["Foot" + side]] = ankle, foot
     return dict(H=H, s=s, fem=fem, build=b, limb=limb, trunk=trunk, belly=belly,
-                head_half=head_half, joints=jt, shoulder_w=shoulder_w, hip_w=hip_w)
+                head_half=head_half, joints=jt, shoulder_w=shoulder_w, hip_w=hip_w, vm=vm)
 
 
 # ----------------------------------------------------------------------------------
@@ -216,6 +240,7 @@ def _torso(L):
     hip = 1.09 if fem else 1.0
     waist = 0.90 if fem else 1.0
     chest = 0.92 if fem else 1.0
+    vm = L["vm"]
     rows = [
         (0.455, 0.150 * hip * t, 0.088 * t, -0.006),
         (0.500, 0.176 * hip * t, 0.104 * t, -0.016),
@@ -226,7 +251,7 @@ def _torso(L):
         (0.800, 0.166 * chest * t, 0.094 * t, -0.012),
         (0.832, 0.136 * chest * t, 0.072 * t, -0.018),
     ]
-    return np.array([(h, w, d, z * s) for h, w, d, z in rows])
+    return np.array([(vm(h), w, d, z * s) for h, w, d, z in rows])
 
 
 def _torso_sdf(X, Y, Z, table, H, n=2.8):
@@ -300,7 +325,7 @@ def _build_field(L, voxel):
             bind[n + side] = J["Wrist" + side]
         # glutes, thigh, calf, foot
         hp, kn, an, ft = (jt[J[n + side]] for n in ("Hip", "Knee", "Ankle", "Foot"))
-        _ell(f, (sgn * 0.068 * s * t, 0.492 * H, hip_z * t), np.array([0.085, 0.095, 0.072]) * t, 0.04)
+        _ell(f, (sgn * 0.068 * s * t, L["vm"](0.492) * H, hip_z * t), np.array([0.085, 0.095, 0.072]) * t, 0.04)
         _cone(f, hp + np.array([sgn * 0.004, 0.02, 0.0]), kn, 0.083 * limb, 0.053 * limb, 0.04)
         calf = kn + 0.32 * (an - kn) + np.array([0, 0, -0.012 * s])
         _cone(f, kn, calf, 0.050 * limb, 0.057 * limb, 0.05)
@@ -318,11 +343,11 @@ def _build_field(L, voxel):
              axes=np.stack([toe_dir, [0.0, 1.0, 0.0], side_dir]))
     if L["fem"]:
         for sgn in (1.0, -1.0):
-            _ell(f, (sgn * 0.082 * s, 0.722 * L["H"], 0.064 * s * t),
+            _ell(f, (sgn * 0.082 * s, L["vm"](0.722) * L["H"], 0.064 * s * t),
                  np.array([0.068, 0.062, 0.055]) * (0.8 + 0.4 * L["build"]) * s ** 0.6, 0.04)
     if L["build"] > 0.4:                                                # belly
         g = (L["build"] - 0.4) / 0.6
-        _ell(f, (0.0, 0.605 * H, (0.02 + 0.03 * g) * s),
+        _ell(f, (0.0, L["vm"](0.605) * H, (0.02 + 0.03 * g) * s),
              np.array([0.13, 0.11, 0.07 + 0.04 * g]) * s, 0.05)
     # flat soles 1 mm above the floor
     ny = int(np.searchsorted(f.axes[1], 0.06 * H))

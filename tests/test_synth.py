@@ -544,3 +544,27 @@ def test_new_options_deterministic_and_checked(tmp_path):
         synth.write_synthetic_capture(tmp_path / "c", body=TEEN, height=1.7)
     with pytest.raises(DepthPoseError, match="not found"):
         synth.write_synthetic_capture(tmp_path / "c", body=tmp_path / "none.npz")
+
+
+def test_child_body_has_child_proportions():
+    """1.05 m: closed, one piece, stature to 1 cm, joints 5 mm inside; hips lower
+    (sitting-height ratio ~0.56 vs the adult 0.52: hip joint under 0.47 of stature, the
+    generator's adults 0.507) and a larger head (top of head to neck base > 0.2 of stature,
+    adults ~0.185)."""
+    import open3d as o3d
+
+    b = synth.synthetic_body(seed=1, height=1.05)
+    n = b.camera.up()
+    h = b.vertices @ n + b.camera.height
+    jh = b.joints @ n + b.camera.height
+    assert abs(h.max() - h.min() - 1.05) < 0.01
+    mesh = o3d.geometry.TriangleMesh(o3d.utility.Vector3dVector(b.vertices),
+                                     o3d.utility.Vector3iVector(b.faces))
+    assert mesh.is_edge_manifold(allow_boundary_edges=False)
+    assert len(mesh.cluster_connected_triangles()[1]) == 1
+    sd = _o3d_scene(b.vertices, b.faces).compute_signed_distance(
+        o3d.core.Tensor(b.joints.astype(np.float32))).numpy()
+    assert sd.max() < -0.005
+    J = sk.JOINT_INDEX
+    assert jh[J["HipLeft"]] / 1.05 < 0.47
+    assert (1.05 - jh[J["ShoulderCenter"]]) / 1.05 > 0.2
