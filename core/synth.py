@@ -9,13 +9,33 @@ OUT.truth/
                             transforms / poses / joints, tracker error log
   rest_mesh.ply             true body, standard (A-) pose, camera space of turntable frame 0
   weights.npz               weights (V, 18) float32, rest_vertices, faces, rest_joints
-  scene.ply                 floor, wall, box and chair, camera space
+  scene.ply                 the room's props (floor, walls, furniture, a second person),
+                            camera space
   poses/mesh_XXXX.ply       true posed body, camera space of that frame
   poses/depth_clean_XXXX.png, turntable/depth_clean_XXXX.png   noise-free depth (mm)
   poses/label_XXXX.png, turntable/label_XXXX.png   8-bit labels (synth_scene.LABELS)
 ```
 
-Everything is deterministic for a seed (files are byte-identical run to run).
+Everything is deterministic for a seed (files are byte-identical run to run). With
+the defaults (generated body, ``room="default"``, ``sensor="kinect_v2"``, drawn camera)
+every file but truth.json is byte-identical to the first version's; truth.json gains
+the new label names and the keys ``room``, ``sensor`` and ``body``.
+
+Options (see write_synthetic_capture):
+- ``body``: a body-library .npz (synth_library): its standard pose turns (the mild
+  sway through the generator's weights on its true joints; ``sway_deg=0`` turns it
+  rigidly), its other poses cycle as the pose frames (yaw +-20 deg, feet on the floor),
+  their true joints and meshes the library's. Such pose frames have no ``pose`` in
+  truth.json (None in Truth.poses).
+- ``room``: synth_rooms.ROOMS (corridor, living, clutter, two_people, random).
+- ``sensor``: synth_scene.SENSORS (kinect_v2, kinect_v1, azure_nfov): intrinsics.json
+  and the noise model.
+- ``camera_height``, ``camera_tilt`` (pitch down, deg), ``camera_roll``: replace the
+  drawn camera (0.85-1.15 m, 1-4 deg down, +-1.5 deg roll); the floor plane and ``up``
+  in truth.json follow. A turntable the camera cannot wholly see is an error; a pose
+  frame that cannot be wholly in view is placed with >= 95% of its vertices in view
+  (``in_view_fraction`` in truth.json) off the first version's path.
+- heights 1.0-1.5 m get a child's trunk proportions (synth_body).
 
 Tracker model (Kinect v2 skeletons computed from the true joints): a per-subject
 bias (hips 3-7 cm too high and 1.5-4 cm too wide, SpineBase 2-5 cm high, shoulders
@@ -274,6 +294,24 @@ def _in_view(points, intr: Intrinsics, margin=8.0):
                 and uv[:, 1].min() >= margin and uv[:, 1].max() <= intr.height - 1 - margin)
 
 
+#: A pose frame that cannot be wholly in view (raised hands of a tall subject under a
+#: narrow sensor's view, in front of a wall) is placed with this fraction of its
+#: vertices in the image or more (the rest cropped, as a real capture would);
+#: truth.json says the fraction ("in_view_fraction"). The first version's path (default
+#: room, Kinect v2, drawn camera) keeps the rule that every vertex is in view.
+MIN_IN_VIEW = 0.95
+
+
+def _fraction_in_view(points, intr: Intrinsics, margin=8.0):
+    """Fraction of points inside the image (``margin`` px) and the depth range."""
+    z = points[:, 2]
+    uv = intr.project(points)
+    ok = (z > intr.depth_min + 0.1) & (z < intr.depth_max - 0.3) & (uv[:, 0] >= margin) & \
+        (uv[:, 0] <= intr.width - 1 - margin) & (uv[:, 1] >= margin) & \
+        (uv[:, 1] <= intr.height - 1 - margin)
+    return float(ok.mean())
+
+
 def _turn(camera: Camera, angle_deg):
     """Camera-space rotation about the vertical by angle_deg (a turn to the subject's left)."""
     return _axis_angle(camera.up(), angle_deg)
@@ -521,7 +559,8 @@ def write_synthetic_capture(out, seed: int = 0, turntable_frames: int = 60, pose
         rng = _rng(seed, "pose", i)
         if lib is None:
             name = POSE_NAMES[i % len(POSE_NAMES)]
-            local = to_camera_axes(build_pose(name, sbody.joints, rng, float(rng.uniform(0.85, 1.1))), A0)
+            amount = float(rng.uniform(0.85, 1.1))
+            local = to_camera_axes(build_pose(name, sbody.joints, rng, amount), A0)
             yaw = float(rng.uniform(-40, 40))
             local[root] = _axis_angle(up, yaw) @ local[root]
             base = rest.posed(sk.Pose(local, np.zeros(3)))
@@ -536,6 +575,7 @@ def write_synthetic_capture(out, seed: int = 0, turntable_frames: int = 60, pose
         lift = -(base @ floor[:3] + floor[3]).min() + 0.0005    # lowest point on the floor
         target_x, target_z = px + float(rng.uniform(-0.3, 0.3)), dist + float(rng.uniform(-0.1, 0.35))
         z0 = target_z
+        best = None                       # off the legacy path: (fraction in view, t, verts)
         for attempt in range(40):
             cw = camera.to_world(rest.joints[root][None])[0]
             t_world = np.array([target_x - cw[0], 0.0, target_z - cw[2]])
@@ -544,7 +584,12 @@ def write_synthetic_capture(out, seed: int = 0, turntable_frames: int = 60, pose
             clear = _clear_of_props(verts, camera, props) if room_scene is None \
                 else _clear_of_room(verts, room_scene, clearance)
             if _in_view(verts, intr) and clear:
+                best = (1.0, t, verts)
                 break
+            if not legacy and clear:
+                frac = _fraction_in_view(verts, intr)
+                if best is None or frac > best[0]:
+                    best = (frac, t, verts)
             if legacy:
                 target_x = px + 0.7 * (target_x - px)
                 target_z += 0.05
@@ -552,9 +597,13 @@ def write_synthetic_capture(out, seed: int = 0, turntable_frames: int = 60, pose
                 target_x = px + 0.85 * (target_x - px)
                 target_z = z0 + 0.05 * ((attempt + 2) // 2) * (1 if attempt % 2 == 0 else -1)
         else:
-            raise DepthPoseError(f"seed {seed}: could not place pose frame {i} ({name}) in view "
-                                 "and clear of the props; a tilted camera may need more height "
-                                 "(--camera-height) or less tilt (--camera-tilt)")
+            if legacy or best is None or best[0] < MIN_IN_VIEW:
+                raise DepthPoseError(
+                    f"seed {seed}: could not place pose frame {i} ({name}) in view and clear "
+                    "of the props; a tilted camera may need more height (--camera-height) or "
+                    "less tilt (--camera-tilt)")
+            _, t, verts = best                # a real capture crops a raised hand too
+        in_view = best[0] if best is not None else 1.0
         if lib is None:
             pose = sk.Pose(local, t)
             joints, world = sk.forward_kinematics(rest.joints, pose)
@@ -565,11 +614,15 @@ def write_synthetic_capture(out, seed: int = 0, turntable_frames: int = 60, pose
         render("poses", i, verts)
         skeleton("poses", i, joints, world, "opencv" if i % 2 == 0 else "kinect")
         write_mesh_ply(truth_dir / "poses" / f"mesh_{i:04d}.ply", verts, rest.faces)
+        if not legacy:
+            entry_extra = {"in_view_fraction": round(float(in_view), 4)}
         entry = {"frame": i, "name": name, "yaw_deg": round(yaw, 4), "joints": _r(joints, 7),
                  "pose": None if pose is None else _pose_json(pose),
                  "mesh": f"poses/mesh_{i:04d}.ply"}
         if lib is not None:
             entry["library_pose"] = name
+        if not legacy:
+            entry.update(entry_extra)
         pose_entries.append(entry)
     write_intrinsics(out / "intrinsics.json", intr)
     # truth

@@ -12,8 +12,8 @@ radius its body sweeps below height h over the turn):
 - ``living``: floor; a back wall (turned +-3-12 deg) holding a door recessed in it
   (panel 4-8 cm behind the wall face, 10-14 cm deep reveals, 7 cm casing 1.5 cm proud)
   0.95-1.15 m to one side of the subject and a curtain (wavy vertical surface, folds
-  3-7 cm deep, period 0.12-0.25 m) from 1.75-2.0 m on that side to beyond the image border; shelves (an open cabinet
-  with 2-4 boards) against the wall on the other side; a box.
+  3-7 cm deep, period 0.12-0.25 m) from 1.75-2.0 m on that side to beyond the image
+  border; shelves (an open cabinet with 2-4 boards) against the wall on the other side; a box.
 - ``clutter``: floor, back wall; a box (15-30 cm high) and a bag (an ellipsoid) each
   0.2-1 cm from the subject's swept feet (touching them at some turn angle), and a
   chair whose near face is 3-8 cm from the subject's sweep.
@@ -59,7 +59,8 @@ class Stage:
 
 
 def make_stage(camera: Camera, body_vertices_cam, axis_cam, wall_max) -> Stage:
-    """A :class:`Stage` from the rest body (V, 3) and a point of the turn axis (3,), camera space."""
+    """A :class:`Stage` from the rest body (V, 3) and a point of the turn axis (3,),
+    camera space."""
     w = camera.to_world(body_vertices_cam)
     a = camera.to_world(np.asarray(axis_cam)[None])[0]
     h = camera.height - w[:, 1]
@@ -113,7 +114,8 @@ def _prop(cam, name, label, V, F, info=None):
 
 def floor_prop(cam: Camera, far=8.0):
     h = cam.height
-    V, F = _quad([-WALL_HALF, h, -0.5], [WALL_HALF, h, -0.5], [WALL_HALF, h, far], [-WALL_HALF, h, far])
+    V, F = _quad([-WALL_HALF, h, -0.5], [WALL_HALF, h, -0.5], [WALL_HALF, h, far],
+                 [-WALL_HALF, h, far])
     return _prop(cam, "floor", "floor", V, F)
 
 
@@ -179,11 +181,12 @@ def door(frame: _WallFrame, uc, rng):
     meshes.append((frame.world(V), np.concatenate([F, F[:, ::-1]]), "wall"))
     cw, proud = 0.07, 0.015                               # casing width, depth (m)
     for u in (ua - cw / 2, ub + cw / 2):
-        meshes.append((*frame.box(u, ht / 2 + cw / 4, proud / 2, (cw / 2, ht / 2 + cw / 4, proud / 2),
-                                  "", ""), "door_frame"))
+        jamb = (cw / 2, ht / 2 + cw / 4, proud / 2)
+        meshes.append((*frame.box(u, ht / 2 + cw / 4, proud / 2, jamb, "", ""), "door_frame"))
     meshes.append((*frame.box(uc, ht + cw / 2, proud / 2, (wd / 2 + cw, cw / 2, proud / 2), "", ""),
                    "door_frame"))
-    info = dict(width_m=round(wd, 4), height_m=round(ht, 4), recess_m=round(recess, 4), u=round(uc, 4))
+    info = dict(width_m=round(wd, 4), height_m=round(ht, 4), recess_m=round(recess, 4),
+                u=round(uc, 4))
     return (ua, ub, -1.0, ht), meshes, info
 
 
@@ -224,9 +227,9 @@ def bag(cam: Camera, centre_xz, half, yaw_deg):
             a, b = i * n_lon + j, i * n_lon + (j + 1) % n_lon
             F += [[a, b, a + n_lon], [b, b + n_lon, a + n_lon]]
     F = np.array(F)
-    return _prop(cam, "bag", "bag", V, F, dict(half=[float(x) for x in half], yaw_deg=float(yaw_deg),
-                                               bounds_centre=centre.tolist(),
-                                               bounds_half=[float(x) for x in half]))
+    info = dict(half=[float(x) for x in half], yaw_deg=float(yaw_deg),
+                bounds_centre=centre.tolist(), bounds_half=[float(x) for x in half])
+    return _prop(cam, "bag", "bag", V, F, info)
 
 
 def _dir(theta_deg):
@@ -273,9 +276,12 @@ def _back_wall(stage: Stage, rng, yaw_range, min_gap=0.5):
 
 def _side_wall(stage: Stage, side, rng):
     """A wall along the corridor on ``side`` (+1 right, -1 left), 0.9-1.6 m from the axis
-    (and 0.3 m or more beyond the sweep), 4-15 deg off the optical axis."""
+    (and 0.3 m or more beyond the sweep, half the stature + 0.25 m or more), 4-15 deg
+    off the optical axis."""
     ax, az = stage.axis_xz
-    off = float(rng.uniform(max(0.9, stage.r(3.0) + 0.3), 1.6))
+    # clear of the sweep, and of arms spread in a pose frame (arm span ~ stature)
+    lo = max(0.9, stage.r(3.0) + 0.3, 0.5 * float(stage.heights.max()) + 0.25)
+    off = float(rng.uniform(lo, max(lo, 1.6)))
     ang = float(rng.uniform(4, 15)) * (1 if rng.random() < 0.5 else -1)
     # a wall frame whose u runs along the corridor: yaw so e_u is the corridor direction
     yaw = 90.0 * side + ang
@@ -293,7 +299,8 @@ def second_person(stage: Stage, rng, seed):
     body = sb.make_body(params, voxel=0.012, target_vertices=6000)
     local = build_pose("arm_raise" if rng.random() < 0.3 else "forward_reach", body.joints, rng,
                        float(rng.uniform(0.1, 0.4)))
-    verts = sb.linear_blend_skin(body.vertices, body.weights, body.joints, sk.Pose(local, np.zeros(3)))
+    verts = sb.linear_blend_skin(body.vertices, body.weights, body.joints,
+                                 sk.Pose(local, np.zeros(3)))
     A = cam.R_cw.T @ sb.BODY_TO_CAMERA                       # body -> camera, facing it
     reach = stage.r(3.0)
     for _ in range(50):

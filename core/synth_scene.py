@@ -436,8 +436,8 @@ class Renderer:
         unit = dirs / np.linalg.norm(dirs, axis=2, keepdims=True)
         cos_i = np.abs(np.einsum("hwc,hwc->hw", np.nan_to_num(normals), unit))
         inc = np.degrees(np.arccos(np.clip(cos_i, 0, 1)))
-        p_graze = np.clip((inc - nm.grazing_start_deg) / (nm.grazing_end_deg - nm.grazing_start_deg),
-                          0, 1) ** 2
+        span = nm.grazing_end_deg - nm.grazing_start_deg
+        p_graze = np.clip((inc - nm.grazing_start_deg) / span, 0, 1) ** 2
         drop |= (rng.random((H, W)) < p_graze) & ~fatten
         drop |= rng.random((H, W)) < nm.random_dropout
         vv, uu = np.mgrid[0:H, 0:W]
