@@ -33,7 +33,7 @@ Options (see write_synthetic_capture):
 - ``camera_height``, ``camera_tilt`` (pitch down, deg), ``camera_roll``: replace the
   drawn camera (0.85-1.15 m, 1-4 deg down, +-1.5 deg roll); the floor plane and ``up``
   in truth.json follow. A turntable the camera cannot wholly see is an error; a pose
-  frame that cannot be wholly in view is placed with >= 95% of its vertices in view
+  frame that cannot be wholly in view is placed with >= 90% of its vertices in view
   (``in_view_fraction`` in truth.json) off the first version's path.
 - heights 1.0-1.5 m get a child's trunk proportions (synth_body).
 
@@ -299,7 +299,7 @@ def _in_view(points, intr: Intrinsics, margin=8.0):
 #: vertices in the image or more (the rest cropped, as a real capture would);
 #: truth.json says the fraction ("in_view_fraction"). The first version's path (default
 #: room, Kinect v2, drawn camera) keeps the rule that every vertex is in view.
-MIN_IN_VIEW = 0.95
+MIN_IN_VIEW = 0.9
 
 
 def _fraction_in_view(points, intr: Intrinsics, margin=8.0):

@@ -568,3 +568,18 @@ def test_child_body_has_child_proportions():
     J = sk.JOINT_INDEX
     assert jh[J["HipLeft"]] / 1.05 < 0.47
     assert (1.05 - jh[J["ShoulderCenter"]]) / 1.05 > 0.2
+
+
+def test_cli_synth_with_the_new_options(tmp_path):
+    from depth_pose import cli
+
+    out = tmp_path / "cli"
+    rc = cli.main(["synth", str(out), "--body", str(TEEN), "--room", "clutter", "--sensor",
+                   "azure_nfov", "--low-camera", "--no-noise", "--no-sway",
+                   "--turntable-frames", "1", "--pose-frames", "1", "--seed", "2"])
+    assert rc == 0
+    info = json.loads((tmp_path / "cli.truth" / "truth.json").read_text())
+    assert info["camera"]["height_m"] == 0.4 and info["camera"]["pitch_down_deg"] == -8.0
+    assert info["sensor"] == "azure_nfov" and info["room"] == "clutter" and info["noise"] is None
+    assert info["turntable"]["sway_deg"] == 0.0 and info["body"]["name"] == "dev_teen"
+    assert cp.open_capture(out).intrinsics == synth_scene.AZURE_NFOV
