@@ -33,8 +33,9 @@ Options (see write_synthetic_capture):
 - ``camera_height``, ``camera_tilt`` (pitch down, deg), ``camera_roll``: replace the
   drawn camera (0.85-1.15 m, 1-4 deg down, +-1.5 deg roll); the floor plane and ``up``
   in truth.json follow. A turntable the camera cannot wholly see is an error; a pose
-  frame that cannot be wholly in view is placed with >= 90% of its vertices in view
-  (``in_view_fraction`` in truth.json) off the first version's path.
+  frame that cannot be wholly in view is placed with >= 80% of its vertices and all
+  joints but elbows and wrists in view (``in_view_fraction`` in truth.json) off the
+  first version's path (a tall subject's raised hands under Kinect v1's narrow view).
 - heights 1.0-1.5 m get a child's trunk proportions (synth_body).
 
 Tracker model (Kinect v2 skeletons computed from the true joints): a per-subject
@@ -296,10 +297,13 @@ def _in_view(points, intr: Intrinsics, margin=8.0):
 
 #: A pose frame that cannot be wholly in view (raised hands of a tall subject under a
 #: narrow sensor's view, in front of a wall) is placed with this fraction of its
-#: vertices in the image or more (the rest cropped, as a real capture would);
+#: vertices in the image or more (the rest cropped, as a real capture would: the hands
+#: are dense, 10% of the vertices);
 #: truth.json says the fraction ("in_view_fraction"). The first version's path (default
 #: room, Kinect v2, drawn camera) keeps the rule that every vertex is in view.
-MIN_IN_VIEW = 0.9
+MIN_IN_VIEW = 0.8
+#: ... and every joint but the elbows and wrists must be in view.
+_CORE_JOINTS = [J[n] for n in sk.JOINT_NAMES if not n.startswith(("Elbow", "Wrist"))]
 
 
 def _fraction_in_view(points, intr: Intrinsics, margin=8.0):
@@ -564,7 +568,7 @@ def write_synthetic_capture(out, seed: int = 0, turntable_frames: int = 60, pose
             yaw = float(rng.uniform(-40, 40))
             local[root] = _axis_angle(up, yaw) @ local[root]
             base = rest.posed(sk.Pose(local, np.zeros(3)))
-            base_joints = None
+            base_joints = sk.forward_kinematics(rest.joints, sk.Pose(local, np.zeros(3)))[0]
         else:
             kp = i % len(lib.pose_names)
             name = lib.pose_names[kp]
@@ -586,7 +590,7 @@ def write_synthetic_capture(out, seed: int = 0, turntable_frames: int = 60, pose
             if _in_view(verts, intr) and clear:
                 best = (1.0, t, verts)
                 break
-            if not legacy and clear:
+            if not legacy and clear and _in_view(base_joints[_CORE_JOINTS] + t, intr):
                 frac = _fraction_in_view(verts, intr)
                 if best is None or frac > best[0]:
                     best = (frac, t, verts)
