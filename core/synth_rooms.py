@@ -385,10 +385,10 @@ def build_room(name: str, stage: Stage, rng, seed: int, intr) -> list:
         b, _ = touching_box(stage, side * float(rng.uniform(75, 105)), rng,
                             float(rng.uniform(0.002, 0.01)))
         props.append(b)
-        props.append(touching_bag(stage, -side * float(rng.uniform(120, 150)), rng,
+        props.append(touching_bag(stage, -side * float(rng.uniform(125, 155)), rng,
                                   float(rng.uniform(0.002, 0.01))))
     if flags.get("chair_near"):
-        props.append(near_chair(stage, -side * float(rng.uniform(60, 95)),
+        props.append(near_chair(stage, -side * float(rng.uniform(35, 60)),   # clear of the bag
                                 float(rng.uniform(0.03, 0.08))))
     if flags.get("person"):
         props.append(second_person(stage, rng, seed))
