@@ -377,11 +377,13 @@ def test_library_truth_joints_are_the_librarys(lib_capture):
     its other poses, each moved rigidly (to 0.01 mm); poses are None; feet on the floor."""
     _, truth = lib_capture
     with np.load(TEEN) as z:
-        LV, LJ, names = z["vertices"].astype(float), z["joints"].astype(float), list(z["pose_names"])
+        LV, LJ = z["vertices"].astype(float), z["joints"].astype(float)
+        names = list(z["pose_names"])
     R, t, err = _rigid_fit(LJ[0], truth.rest_joints)
     assert err < 1e-5
     assert np.abs(LV[0] @ R.T + t - truth.rest_vertices).max() < 1e-5
-    assert truth.info["body"]["source"] == "library" and truth.params.height == pytest.approx(1.641, abs=0.002)
+    assert truth.info["body"]["source"] == "library"
+    assert truth.params.height == pytest.approx(1.641, abs=0.002)
     n, d = truth.floor_plane[:3], truth.floor_plane[3]
     for i in range(LIB_POSES):
         k = 1 + i % (len(names) - 1)
@@ -401,7 +403,8 @@ def test_library_truth_joints_are_the_librarys(lib_capture):
 def test_rooms_render_their_props_and_keep_the_subject_visible(room_truths):
     """Each preset's props are seen with their labels; the subject is at least 85% unoccluded
     (pixels where it is the nearest surface / pixels its own cast covers)."""
-    want = {"corridor": ["wall", "floor"], "living": ["wall", "curtain", "shelf", "door", "door_frame"],
+    want = {"corridor": ["wall", "floor"],
+            "living": ["wall", "curtain", "shelf", "door", "door_frame"],
             "clutter": ["box", "bag", "chair"], "two_people": ["person", "box"], "random": ["wall"]}
     for room, (cap, truth) in room_truths.items():
         assert truth.info["room"] == room
@@ -416,7 +419,7 @@ def test_rooms_render_their_props_and_keep_the_subject_visible(room_truths):
     assert len(walls) == 3 and 12 <= abs(walls[0]["yaw_deg"]) <= 30   # back wall turned
     assert all(4 <= abs(w["angle_deg"]) <= 15 for w in walls[1:])       # side walls off-axis
     lab = room_truths["living"][1].label("turntable", 0)
-    assert (lab[:, [0, -1]] == LABELS["curtain"]).any()                  # the curtain reaches a border
+    assert (lab[:, [0, -1]] == LABELS["curtain"]).any()          # the curtain reaches a border
 
 
 def test_clutter_touches_the_feet_and_the_chair_is_near(room_truths):
@@ -446,8 +449,10 @@ def test_two_people_tracker_on_the_subject(room_truths):
     cap, truth = room_truths["two_people"]
     capture = cp.open_capture(cap)
     other = [o for o in truth.info["objects"] if o["name"] == "person"][0]
-    other_centre = np.asarray(other["bounds_centre"]) @ np.asarray(truth.info["camera"]["camera_to_level"])
-    for frames, joints in ((capture.turntable[:1], truth.turntable_joints), (capture.poses, truth.pose_joints)):
+    R_cw = np.asarray(truth.info["camera"]["camera_to_level"])
+    other_centre = np.asarray(other["bounds_centre"]) @ R_cw          # world -> camera
+    for frames, joints in ((capture.turntable[:1], truth.turntable_joints),
+                           (capture.poses, truth.pose_joints)):
         for f in frames:
             kin = capture.skeleton(f).joints
             assert np.linalg.norm(kin - joints[f.index], axis=1).mean() < 0.09
@@ -459,13 +464,15 @@ def test_two_people_tracker_on_the_subject(room_truths):
 def test_tilted_and_low_camera_floor_plane(tmp_path, height, tilt, roll):
     """The truth floor plane is the rendered floor: a plane fitted to the floor-labelled
     pixels of the clean depth is within 0.5 deg and 5 mm of it."""
-    cap, tr = synth.write_synthetic_capture(tmp_path / "c", seed=5, turntable_frames=1, pose_frames=1,
+    cap, tr = synth.write_synthetic_capture(tmp_path / "c", seed=5, turntable_frames=1,
+                                            pose_frames=1,
                                             body=TEEN, camera_height=height, camera_tilt=tilt,
                                             camera_roll=roll, noise=None)
     truth = synth.read_truth(tr)
     assert truth.info["camera"]["pitch_down_deg"] == tilt
     intr = truth.intrinsics
-    clean = np.asarray(Image.open(tr / "poses" / "depth_clean_0000.png"), np.float64) * intr.depth_scale
+    clean = np.asarray(Image.open(tr / "poses" / "depth_clean_0000.png"),
+                       np.float64) * intr.depth_scale
     lab = truth.label("poses", 0)
     P = intr.back_project(np.where(lab == LABELS["floor"], clean, 0))
     assert len(P) > 5000
@@ -533,7 +540,8 @@ def test_kinect_v1_capture_has_its_intrinsics_quantisation_and_shadows(tmp_path)
 
 
 def test_new_options_deterministic_and_checked(tmp_path):
-    kw = dict(seed=4, turntable_frames=1, pose_frames=1, body=TEEN, room="random", sensor="kinect_v1")
+    kw = dict(seed=4, turntable_frames=1, pose_frames=1, body=TEEN, room="random",
+              sensor="kinect_v1")
     a, _ = synth.write_synthetic_capture(tmp_path / "a", **kw)
     b, _ = synth.write_synthetic_capture(tmp_path / "b", **kw)
     for f in sorted(p.relative_to(a) for p in a.rglob("*") if p.is_file()):
