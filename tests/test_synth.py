@@ -591,3 +591,18 @@ def test_cli_synth_with_the_new_options(tmp_path):
     assert info["sensor"] == "azure_nfov" and info["room"] == "clutter" and info["noise"] is None
     assert info["turntable"]["sway_deg"] == 0.0 and info["body"]["name"] == "dev_teen"
     assert cp.open_capture(out).intrinsics == synth_scene.AZURE_NFOV
+
+
+def test_kinect_v1_depth_steps_match_the_real_kinect_v1_frame():
+    """The disparity quantisation (f b = 525 px * 7.5 cm, 1/8 px; from the sensor's
+    published numbers, not fitted) gives the depth steps of the real Kinect v1 frame in
+    tests/data/five_people to 10% at 2, 3 and 4 m (measured 13 / 28 / 49 mm there)."""
+    d = np.asarray(Image.open(Path(__file__).parent / "data" / "five_people" / "depth_mm.png"),
+                   np.float64)
+    s = SENSORS["kinect_v1"]
+    for z in (2.0, 3.0, 4.0):
+        v = np.unique(d[(d >= z * 1000) & (d < z * 1000 + 200)])
+        real = np.median(np.diff(v)) / 1000
+        levels = s.noise.depth_levels(s.intrinsics.fx, z - 0.2, z + 0.2)
+        model = np.diff(levels)[np.searchsorted(levels, z)]
+        assert abs(real / model - 1) < 0.1, (z, real, model)
