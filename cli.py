@@ -13,9 +13,25 @@ from pathlib import Path
 
 PROG = "depth_pose"
 
+#: Exit codes, the same for every command (README "Command line"):
+EXIT_OK = 0            # everything done (fit: every pose frame fitted)
+EXIT_STOPPED = 1       # the run stopped: a bad command line, or input that makes the job
+                       # impossible (no capture, no usable turntable or rig, ...)
+EXIT_FRAMES_FAILED = 2  # fit went through but some pose frames failed (their entries in
+                        # results.json say why)
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse with a bad command line exiting EXIT_STOPPED (argparse's own is 2, which
+    here means "some frames failed")."""
+
+    def error(self, message):
+        self.print_usage(sys.stderr)
+        self.exit(EXIT_STOPPED, f"{self.prog}: error: {message}\n")
+
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = _Parser(
         prog=PROG,
         description="Depth Pose: personalized rigged human from depth captures "
                     "(capture and results layout: CAPTURE_FORMAT.md).")
@@ -107,9 +123,14 @@ def _cmd_fit(args) -> int:
         print(f"{PROG}: note: {message}")
     print(f"{PROG}: fitted {report.fitted} of {report.frames} frames, mean RMSE "
           f"{1000 * report.mean_rmse:.1f} mm, {report.seconds:.1f} s; results in {args.out}")
+    if report.failed:
+        failed = [k for k, fit in enumerate(report.fits) if fit is None]
+        shown = ", ".join(str(k) for k in failed[:10]) + (" ..." if len(failed) > 10 else "")
+        print(f"{PROG}: {report.failed} pose frame(s) failed ({shown}): their entries in "
+              f"{args.out / 'results.json'} say why", file=sys.stderr)
     if not args.no_scene:
         _write_scene_blend(args, report)
-    return 0 if report.fitted > 0 or report.frames == 0 else 1
+    return EXIT_OK if report.failed == 0 else EXIT_FRAMES_FAILED
 
 
 def _write_scene_blend(args, report) -> None:

@@ -54,8 +54,10 @@ def _mm(a, b) -> np.ndarray:
 def cleaning_score(capture, truth) -> tuple[int, int, list[str]]:
     """(frames whose mask is the person and nothing else, frames, notes on the failures),
     with the pipeline's own cleaning of turntable and pose frames (core.inspect)."""
-    from depth_pose.core.inspect import clean_capture
-
+    try:
+        from depth_pose.core.inspect import clean_capture
+    except ImportError:              # before core/inspect.py existed: no cleaning score
+        return 0, 0, ["(no core.inspect: cleaning not scored)"]
     good, total, bad = 0, 0, []
     for item in clean_capture(capture):
         label = truth.label(item.sequence, item.index)

@@ -322,7 +322,7 @@ def test_cli_fit_exit_codes_for_bad_input(bpy, addon, tmp_path, capsys):
     assert len(err) == 1 and err[0].startswith("depth_pose: error:") and "missing" in err[0]
     with pytest.raises(SystemExit) as exc:
         cli.execute(["fit", str(tmp_path)])                      # --out is required
-    assert exc.value.code == 2
+    assert exc.value.code == cli.EXIT_STOPPED
 
 
 # ---- panels -------------------------------------------------------------------------------------

@@ -164,7 +164,7 @@ def test_overwrite_with_a_corrupt_and_an_empty_frame(fitted, library_capture, tm
     shutil.copytree(fitted[0], out)
     (out / "my_notes.txt").write_text("keep me")
     code, report = _fit([cap, "--out", out, "--overwrite"])
-    assert code == 0
+    assert code == cli.EXIT_FRAMES_FAILED                      # went through, 2 frames failed
     data = json.loads((out / "results.json").read_text(encoding="utf-8"))
     assert [f["frame"] for f in data["frames"]] == list(range(LIBRARY_POSES))
     for f in data["frames"]:
@@ -190,7 +190,31 @@ def test_bad_command_lines_exit_codes(library_capture, tmp_path, capsys):
     with pytest.raises(SystemExit) as exc:
         cli.main(["fit", str(library_capture[0]), "--out", str(tmp_path / "o"),
                   "--solver", "nonsense"])
-    assert exc.value.code == 2                                 # argparse usage error
+    assert exc.value.code == cli.EXIT_STOPPED                  # a bad command line
+
+
+def test_a_frame_without_the_person_is_an_error_never_a_fitted_wall(fitted, library_capture,
+                                                                     library_truth, tmp_path):
+    """Pose frame 1 with the subject's pixels blanked (only the room is left: floor,
+    wall, box, chair) gets an "error" entry saying no person is in view; the run goes
+    on with the other frames and exits with EXIT_FRAMES_FAILED."""
+    from PIL import Image
+
+    cap = tmp_path / "cap"
+    shutil.copytree(library_capture[0], cap)
+    png = cap / "poses" / "depth_0001.png"
+    with Image.open(png) as img:
+        depth = np.asarray(img).copy()
+    body = library_truth.label("poses", 1) == 1
+    assert body.sum() > 5000
+    depth[body] = 0
+    Image.fromarray(depth).save(png)
+    code, report = _fit([cap, "--out", tmp_path / "out", "--rig", fitted[0]])
+    assert code == cli.EXIT_FRAMES_FAILED
+    data = json.loads((tmp_path / "out" / "results.json").read_text(encoding="utf-8"))
+    entry = data["frames"][1]
+    assert "joints" not in entry and "no person" in entry["error"], entry
+    assert report.fitted == LIBRARY_POSES - 1
 
 
 def test_cancel_stops_between_frames_and_keeps_what_was_done(fitted, library_capture, tmp_path):
