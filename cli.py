@@ -17,8 +17,9 @@ PROG = "depth_pose"
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog=PROG,
-        description="Depth Pose: personalized rigged human from depth captures "
-                    "(capture and results layout: CAPTURE_FORMAT.md).")
+        description="Depth Pose: personalized rigged human from depth captures. The "
+                    "capture, results and rig folders, the import sources and the skeleton "
+                    "mappings are documented in docs/formats.md.")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     sub.required = True
 
@@ -26,7 +27,12 @@ def build_parser() -> argparse.ArgumentParser:
                            description="Read every frame and skeleton of a capture folder "
                                        "and report what is there or what is wrong.")
     check.add_argument("capture", type=Path, help="capture folder (intrinsics.json, turntable/, poses/)")
+    check.add_argument("--sensor", default=None, metavar="NAME",
+                       help="sensor preset to assume where the capture has no intrinsics.json "
+                            "(core/sensors.py; docs/formats.md lists them)")
     check.set_defaults(run=_cmd_check)
+
+    _add_import_parser(sub)
 
     _add_synth_parser(sub)
     _add_fit_parser(sub)
@@ -319,29 +325,85 @@ def _cmd_synth(args) -> int:
     return 0
 
 
+#: A plausible median depth of a person in view, metres: the widest working range of the
+#: presets (Azure WFOV from 0.25 m, RealSense D455 to 6 m) with a factor 2 of slack on
+#: each side. A median outside it means the stored unit is not the one depth_scale says.
+_PLAUSIBLE_MEDIAN_M = (0.12, 12.0)
+#: Stored-value units users meet, to suggest when the median is implausible (m per unit).
+_KNOWN_SCALES = (("0.001 (millimetres: Kinect, Azure, RealSense)", 0.001),
+                 ("0.0002 (TUM RGB-D: 5000 per metre)", 0.0002),
+                 ("0.0001 (0.1 mm)", 0.0001),
+                 ("6/65535 = 0.00009155 (UR Fall-style 16-bit: 6000/65535 mm per unit)",
+                  6.0 / 65535),
+                 ("0.01 (centimetres)", 0.01), ("1 (metres, float PNG?)", 1.0))
+#: A single stored value outside the sensor range held by more than this share of a
+#: frame's valid pixels is a marker (no-reading or background code, e.g. 65000), not a
+#: measurement: real depth spreads over many values (noise, perspective), and even a
+#: Kinect v1's quantised levels are each at most a few % of a frame at range.
+_SENTINEL_SHARE = 0.01
+
+
+def _depth_stats(raw, intr) -> dict:
+    """Median depth (m), share inside the sensor range and sentinel codes of one frame."""
+    import numpy as np
+
+    vals = raw[raw > 0]
+    if vals.size == 0:
+        return {"valid": 0}
+    m = vals.astype(np.float64) * intr.depth_scale
+    codes, counts = np.unique(vals, return_counts=True)
+    top = np.argsort(counts)[::-1][:3]
+    sentinels = [int(codes[i]) for i in top if counts[i] > _SENTINEL_SHARE * vals.size
+                 and not intr.depth_min <= codes[i] * intr.depth_scale <= intr.depth_max]
+    inside = (m >= intr.depth_min) & (m <= intr.depth_max)
+    keep = ~np.isin(vals, sentinels)
+    return {"valid": int(vals.size), "median": float(np.median(m[keep])) if keep.any() else 0.0,
+            "inside": float(inside.mean()), "sentinels": sentinels,
+            "sentinel_share": float((~keep).mean())}
+
+
 def _cmd_check(args) -> int:
-    from .core.capture import open_capture
+    import numpy as np
+
+    from .core import sensors
+    from .core.capture import _read_png_uint16, open_capture
 
     from .core.errors import DepthPoseError
 
-    capture = open_capture(args.capture, require_poses=False, require_turntable=False)
+    preset = sensors.sensor(args.sensor) if args.sensor else None
+    capture = open_capture(args.capture, require_poses=False, require_turntable=False,
+                           sensor=preset, check_headers=False)
     errors: list[str] = []
     intr = capture.intrinsics
-    source = capture.intrinsics_file or "Kinect v2 defaults (no intrinsics.json)"
+    source = capture.intrinsics_file or (f"sensor preset {args.sensor} (no intrinsics.json)"
+                                         if preset else "Kinect v2 defaults (no intrinsics.json)")
     print(f"capture {capture.root}")
-    print(f"  intrinsics: {intr.width}x{intr.height}, fx {intr.fx:.3f}, fy {intr.fy:.3f} ({source})")
+    print(f"  intrinsics: {intr.width}x{intr.height}, fx {intr.fx:.3f}, fy {intr.fy:.3f}, "
+          f"depth_scale {intr.depth_scale:g} m, range {intr.depth_min:g}-{intr.depth_max:g} m "
+          f"({source})")
+    medians, sentinel_frames = [], {}
     for name, frames in (("turntable", capture.turntable), ("poses", capture.poses)):
         t0 = time.perf_counter()
-        valid, skeletons, warnings = [], 0, []
+        valid, skeletons, warnings, inside = [], 0, [], []
         for frame in frames:
             try:                                   # report every bad file, not just the first
-                depth = capture.depth(frame)
-                skel = capture.skeleton(frame)
+                raw = _read_png_uint16(frame.depth, intr)
             except DepthPoseError as exc:
                 errors.append(str(exc))
                 valid.append(-1)
                 continue
-            valid.append(int((depth > 0).sum()))
+            stats = _depth_stats(raw, intr)
+            valid.append(stats["valid"])
+            if stats["valid"]:
+                medians.append(stats["median"])
+                inside.append(stats["inside"])
+                for code in stats["sentinels"]:
+                    sentinel_frames.setdefault(code, []).append((frame.depth, stats["sentinel_share"]))
+            try:
+                skel = capture.skeleton(frame)
+            except DepthPoseError as exc:
+                errors.append(str(exc))
+                continue
             if skel is not None:
                 skeletons += 1
                 if skel.dropped:
@@ -353,8 +415,13 @@ def _cmd_check(args) -> int:
         seconds = time.perf_counter() - t0
         if frames:
             readable = [n for n in valid if n >= 0] or [0]
+            extra = ""
+            if inside:
+                extra = (f", median depth {np.median(medians[-len(inside):]):.2f} m, "
+                         f"{100 * np.mean(inside):.0f}% of readings inside "
+                         f"{intr.depth_min:g}-{intr.depth_max:g} m")
             print(f"  {name}: {len(frames)} frames, {skeletons} skeletons, valid pixels "
-                  f"{min(readable)}-{max(readable)} per frame (read in {seconds:.2f} s)")
+                  f"{min(readable)}-{max(readable)} per frame{extra} (read in {seconds:.2f} s)")
         else:
             print(f"  {name}: no frames")
         for w in warnings:
@@ -362,9 +429,83 @@ def _cmd_check(args) -> int:
         empty = [f.depth for f, n in zip(frames, valid) if n == 0]
         for path in empty:
             print(f"  warning: {path}: no depth readings at all")
+    for code, where in sorted(sentinel_frames.items()):
+        share = max(s for _, s in where)
+        errors.append(f"{where[0][0]}: stored value {code} ({code * intr.depth_scale:.2f} m, "
+                      f"outside the sensor range) fills up to {100 * share:.0f}% of the valid "
+                      f"pixels in {len(where)} frame(s): a background/no-reading sentinel "
+                      "counted as depth; set it to 0 in the PNGs (0 = no reading)")
+    if medians:
+        med = float(np.median(medians))
+        lo, hi = _PLAUSIBLE_MEDIAN_M
+        if not lo <= med <= hi:
+            raw_med = med / intr.depth_scale
+            fits = [label for label, scale in _KNOWN_SCALES
+                    if lo <= raw_med * scale <= hi and scale != intr.depth_scale]
+            errors.append(f"{capture.root}: median depth {med:.3g} m: is depth_scale "
+                          f"{intr.depth_scale:g} right? stored values of median {raw_med:.0f} "
+                          f"give a plausible distance with depth_scale "
+                          f"{' or '.join(fits) or 'none of the usual units'}; set depth_scale "
+                          "in intrinsics.json (or 'import FOLDER --depth-scale S')")
     for message in errors:
         print(f"{PROG}: error: {message}", file=sys.stderr)
     return 1 if errors else 0
+
+
+def _add_import_parser(sub) -> None:
+    """The ``import`` sub-command: other cameras' recordings -> a capture folder."""
+    from .core.sensors import SENSORS
+
+    imp = sub.add_parser(
+        "import", help="convert a recording (MKV, bag, TUM, PLY/PCD, PNG folder) to a capture",
+        description="Write the capture folder of docs/formats.md from SOURCE: an Azure Kinect "
+                    "or Orbbec Femto .mkv, a RealSense .bag, a TUM RGB-D folder (depth.txt), a "
+                    "folder of per-frame PLY/PCD clouds, or a folder of 16-bit PNG frames of "
+                    "any size. SOURCE becomes poses/ (a folder holding turntable/ and poses/ "
+                    "gives both). Frames that cannot be read are skipped and listed.")
+    imp.add_argument("source", type=Path, help="recording file or folder")
+    imp.add_argument("--out", type=Path, required=True, help="capture folder to write")
+    imp.add_argument("--turntable", type=Path, default=None, metavar="SOURCE",
+                     help="a second source for turntable/ (same camera)")
+    imp.add_argument("--sensor", choices=tuple(SENSORS), default=None, metavar="NAME",
+                     help="intrinsics preset for sources without their own calibration: "
+                          + ", ".join(SENSORS))
+    imp.add_argument("--skeleton", type=Path, default=None, metavar="FILE",
+                     help="tracker skeletons of the poses/ frames: Azure Kinect Body Tracking "
+                          "JSON, OpenPose BODY_25 JSON file or folder, or a folder of Kinect v2 "
+                          "skeleton_XXXX.json")
+    imp.add_argument("--depth-scale", type=float, default=None, metavar="S",
+                     help="metres per stored depth unit of PNG sources (0.001 = mm; UR Fall: "
+                          "6/65535 = 0.00009155)")
+    imp.add_argument("--overwrite", action="store_true", help="replace an earlier import in --out")
+    imp.add_argument("--quiet", action="store_true", help="no progress lines")
+    imp.set_defaults(run=_cmd_import)
+
+
+def _cmd_import(args) -> int:
+    from .core.importers import import_source
+
+    t0 = time.perf_counter()
+    last = [0.0]
+
+    def progress(message: str) -> None:
+        now = time.perf_counter()
+        if not args.quiet and now - last[0] > 1.0:
+            print(f"{PROG}: {message}", flush=True)
+            last[0] = now
+    rep = import_source(args.source, args.out, turntable=args.turntable, sensor=args.sensor,
+                        skeleton=args.skeleton, depth_scale=args.depth_scale,
+                        overwrite=args.overwrite, progress=progress)
+    for note in rep.notes:
+        print(f"{PROG}: note: {note}")
+    for _, why in rep.skipped:
+        print(f"{PROG}: skipped: {why}")
+    intr = rep.intrinsics
+    parts = ", ".join(f"{name}/ {n} frames ({rep.skeletons.get(name, 0)} skeletons, "
+                      f"from {rep.kinds[name]})" for name, n in rep.frames.items())
+    print(f"{PROG}: wrote {rep.out}: {parts}; {intr.width}x{intr.height}, fx {intr.fx:.2f}, "
+          f"depth_scale {intr.depth_scale:g} ({time.perf_counter() - t0:.1f} s)")
+    return 0
 
 
 _AXIS_OPTIONS = ("--up", "--front")

@@ -133,6 +133,7 @@ def _read_png_uint16(path: Path, intrinsics: Intrinsics) -> np.ndarray:
 
     if not path.is_file():
         raise DepthPoseError(f"{path}: depth frame not found")
+    _check_png_magic(path)
     try:
         with Image.open(path) as img:
             mode, size = img.mode, img.size
@@ -145,10 +146,7 @@ def _read_png_uint16(path: Path, intrinsics: Intrinsics) -> np.ndarray:
                     "(one value per pixel, in units of depth_scale); re-export the depth as "
                     "16-bit grayscale")
             if size != (intrinsics.width, intrinsics.height):
-                raise DepthPoseError(
-                    f"{path}: frame is {size[0]}x{size[1]} but the intrinsics say "
-                    f"{intrinsics.width}x{intrinsics.height}; fix width/height in "
-                    "intrinsics.json (or add one: without it Kinect v2's 512x424 is assumed)")
+                raise DepthPoseError(_size_message(path, size, intrinsics))
             img.load()
             array = np.asarray(img)
     except DepthPoseError:
@@ -193,6 +191,11 @@ def read_skeleton(path: Path) -> Skeleton:
     """
     path = Path(path)
     data = _read_json(path)
+    if isinstance(data, dict) and ("people" in data or "frames" in data and "joint_names" in data):
+        kind = "an OpenPose keypoint file" if "people" in data else "an Azure Kinect Body " \
+            "Tracking file"
+        raise DepthPoseError(f"{path}: {kind}, not a capture skeleton; convert it with "
+                             "'python -m depth_pose import SOURCE --skeleton FILE --out CAPTURE'")
     if not isinstance(data, dict) or not isinstance(data.get("joints"), dict):
         raise DepthPoseError(f"{path}: expected {{\"convention\": ..., \"joints\": {{name: [x, y, z]}}}}")
     convention = data.get("convention", "opencv")
@@ -204,6 +207,12 @@ def read_skeleton(path: Path) -> Skeleton:
     scale = _UNIT_SCALE[units]
     kinect: dict[str, np.ndarray] = {}
     dropped = []
+    flat = [v for v in data["joints"].values() if isinstance(v, (list, tuple))]
+    if flat and all(len(v) == 2 for v in flat):
+        raise DepthPoseError(f"{path}: joints are 2D [x, y] (image pixels?), but a capture "
+                             "skeleton holds 3D camera-space positions; lift 2D keypoints with "
+                             "the depth through 'import SOURCE --skeleton FILE' (OpenPose) or "
+                             "delete the file")
     for name, value in data["joints"].items():
         try:
             p = np.asarray(value, dtype=np.float64).reshape(3) * scale
@@ -274,17 +283,21 @@ class Capture:
 
 
 def open_capture(root: Path, require_turntable: bool = True,
-                 require_poses: bool = True) -> Capture:
+                 require_poses: bool = True, sensor: Intrinsics | None = None,
+                 check_headers: bool = True) -> Capture:
     """Open and check a capture folder: layout, frame numbering, PNG headers vs intrinsics.
 
     Reads only the PNG headers here (fast); pixel data is read per frame later.
+    ``sensor``: the intrinsics to assume where the folder has no intrinsics.json (a
+    preset of ``core.sensors``; default the contract's Kinect v2). ``check_headers``
+    False leaves every frame's check to its read (``check`` lists all bad files).
     """
     root = Path(root)
     if not root.is_dir():
         raise DepthPoseError(f"{root}: capture folder not found; pass the folder that holds "
                              "intrinsics.json, turntable/ and poses/")
     intr_path = root / "intrinsics.json"
-    intrinsics = read_intrinsics(intr_path) if intr_path.exists() else KINECT_V2
+    intrinsics = read_intrinsics(intr_path) if intr_path.exists() else (sensor or KINECT_V2)
     sequences = {}
     for name, required in ((TURNTABLE, require_turntable), (POSES, require_poses)):
         folder = root / name
@@ -298,8 +311,9 @@ def open_capture(root: Path, require_turntable: bool = True,
     capture = Capture(root=root, intrinsics=intrinsics, turntable=sequences[TURNTABLE],
                       poses=sequences[POSES],
                       intrinsics_file=intr_path if intr_path.exists() else None)
-    for frame in capture.turntable + capture.poses:
-        _check_png_header(frame.depth, intrinsics)
+    if check_headers:
+        for frame in capture.turntable + capture.poses:
+            _check_png_header(frame.depth, intrinsics)
     return capture
 
 
@@ -335,9 +349,52 @@ def _list_frames(folder: Path, required: bool) -> tuple[FrameFiles, ...]:
     return tuple(FrameFiles(i, depth[i], skel.get(i)) for i in numbers)
 
 
+_PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
+#: First bytes of files that users rename to .png (file signatures of each format).
+_OTHER_MAGIC = ((b"8BPS", "a Photoshop PSD"), (b"\xff\xd8\xff", "a JPEG"),
+                (b"II*\x00", "a TIFF"), (b"MM\x00*", "a TIFF"), (b"BM", "a BMP"),
+                (b"GIF8", "a GIF"), (b"RIFF", "a RIFF (WebP?)"), (b"P5", "a PGM"))
+
+
+def _check_png_magic(path: Path) -> None:
+    """Refuse a file that is not PNG whatever its name, saying what it is."""
+    try:
+        with open(path, "rb") as f:
+            head = f.read(8)
+    except OSError as exc:
+        raise DepthPoseError(f"{path}: cannot read ({exc})") from None
+    if head == _PNG_MAGIC:
+        return
+    what = next((name for magic, name in _OTHER_MAGIC if head.startswith(magic)),
+                "empty" if not head else "not a PNG")
+    raise DepthPoseError(f"{path}: not a PNG file ({what} file named .png); depth frames must "
+                         "be 16-bit single-channel PNG: re-export it as PNG")
+
+
+def _size_message(path: Path, size, intrinsics: Intrinsics) -> str:
+    """Frame size differs from the intrinsics: say which sensor presets match the frame."""
+    from .sensors import matching_sensors
+
+    has_file = (path.parent.parent / "intrinsics.json").exists()
+    source = "intrinsics.json says" if has_file else "without intrinsics.json the capture " \
+        "is taken for"
+    presets = matching_sensors(*size)
+    if has_file:
+        hint = "fix width/height (and fx, fy, cx, cy) in intrinsics.json"
+    elif presets:
+        hint = (f"sensor presets of that size: {', '.join(presets)}; pick one with "
+                f"'import {path.parent.parent} --sensor {presets[0]} --out NEW' (or "
+                "'check --sensor NAME'), or write intrinsics.json")
+    else:
+        hint = "no sensor preset has that size: write intrinsics.json (see docs/formats.md)"
+    return (f"{path}: frame is {size[0]}x{size[1]} but {source} "
+            f"{intrinsics.width}x{intrinsics.height}; {hint}")
+
+
 def _check_png_header(path: Path, intrinsics: Intrinsics) -> None:
     from PIL import Image, UnidentifiedImageError
 
+    _check_png_magic(path)
     try:
         with Image.open(path) as img:
             size, mode = img.size, img.mode
@@ -348,11 +405,7 @@ def _check_png_header(path: Path, intrinsics: Intrinsics) -> None:
         raise DepthPoseError(f"{path}: {mode} PNG, but depth frames must be 16-bit "
                              "single-channel; re-export the depth as 16-bit grayscale")
     if size != (intrinsics.width, intrinsics.height):
-        source = "intrinsics.json" if (path.parent.parent / "intrinsics.json").exists() \
-            else "the Kinect v2 defaults (no intrinsics.json)"
-        raise DepthPoseError(f"{path}: frame is {size[0]}x{size[1]} but {source} say "
-                             f"{intrinsics.width}x{intrinsics.height}; fix width/height (and "
-                             "fx, fy, cx, cy) in intrinsics.json")
+        raise DepthPoseError(_size_message(path, size, intrinsics))
 
 
 def _read_json(path: Path):

@@ -1,9 +1,45 @@
-"""Import a capture folder as point clouds, one object per frame."""
+"""Import a capture folder as point clouds, one object per frame; or any recording
+(Azure Kinect/Femto .mkv, RealSense .bag, TUM, PLY/PCD or PNG folder), converted first
+into a capture folder by the same converter as ``python -m depth_pose import``."""
 from pathlib import Path
 
 import bpy
 
 from . import _common
+
+def _sensor_items():
+    from ..core.sensors import SENSORS
+
+    return [("AUTO", "Auto", "the source's own calibration, or the preset of its size")] + \
+        [(name, name, f"{i.width}x{i.height}, fx {i.fx:.1f}") for name, i in SENSORS.items()]
+
+
+#: Sensor choices of the file browser (a module-level list: Blender keeps no copy of
+#: enum strings).
+_SENSOR_ITEMS = _sensor_items()
+
+
+def convert_source(source: Path, out: Path | None = None, sensor: str | None = None,
+                   overwrite: bool = False):
+    """Convert a recording into a capture folder (default: ``<source>_capture`` beside it).
+
+    Returns (capture folder, ImportReport). A per-frame file (PLY, PCD, PNG, depth.txt)
+    stands for its folder.
+    """
+    from ..core.importers import import_source
+
+    source = Path(source)
+    if source.is_file() and source.suffix.lower() in (".ply", ".pcd", ".png", ".txt"):
+        source = source.parent
+    if out is None:
+        out = source.parent / f"{source.stem if source.is_file() else source.name}_capture"
+    report = import_source(source, out, sensor=sensor, overwrite=overwrite)
+    return out, report
+
+
+def _is_capture(folder: Path) -> bool:
+    return (folder / "turntable").is_dir() and any((folder / "turntable").glob("depth_*.png")) \
+        or (folder / "poses").is_dir() and any((folder / "poses").glob("depth_*.png"))
 
 
 class DEPTHPOSE_OT_import_capture(bpy.types.Operator):
@@ -31,6 +67,11 @@ class DEPTHPOSE_OT_import_capture(bpy.types.Operator):
         folder = Path(bpy.path.abspath(settings.capture_dir))
         wm = context.window_manager
         try:
+            if folder.is_file() or folder.is_dir() and not _is_capture(folder):
+                folder, conv = convert_source(folder, overwrite=True)  # our own output only
+                settings.capture_dir = str(folder)
+                self.report({'INFO'}, f"converted the recording into the capture {folder} "
+                                      f"({sum(conv.frames.values())} frames)")
             capture = open_capture(folder, require_turntable=False, require_poses=False)
             frames = [("turntable", f) for f in capture.turntable] + \
                      [("poses", f) for f in capture.poses]
@@ -75,5 +116,73 @@ class DEPTHPOSE_OT_import_capture(bpy.types.Operator):
         return {'FINISHED'}
 
 
-classes = (DEPTHPOSE_OT_import_capture,)
-register, unregister = bpy.utils.register_classes_factory(classes)
+class DEPTHPOSE_OT_import_recording(bpy.types.Operator):
+    """Convert a recording (MKV, bag, TUM, PLY/PCD or PNG folder) into a capture folder and import it"""
+
+    bl_idname = "depth_pose.import_recording"
+    bl_label = "Import Recording"
+    bl_options = {'REGISTER', 'UNDO'}
+
+    filepath: bpy.props.StringProperty(subtype='FILE_PATH', options={'SKIP_SAVE'})
+    directory: bpy.props.StringProperty(subtype='DIR_PATH', options={'SKIP_SAVE'})
+    filter_glob: bpy.props.StringProperty(default="*.mkv;*.bag;*.ply;*.pcd;*.png;*.txt",
+                                          options={'HIDDEN'})
+    out_dir: bpy.props.StringProperty(
+        name="Capture Folder", subtype='DIR_PATH',
+        description="where to write the capture (empty: <source>_capture beside the source)")
+    sensor: bpy.props.EnumProperty(name="Sensor", items=_SENSOR_ITEMS,
+                                   description="intrinsics preset for sources without their own")
+    overwrite: bpy.props.BoolProperty(name="Overwrite",
+                                      description="replace an earlier import in that folder")
+
+    def invoke(self, context, event):
+        context.window_manager.fileselect_add(self)
+        return {'RUNNING_MODAL'}
+
+    def execute(self, context):
+        from ..core.errors import DepthPoseError
+
+        settings = _common.settings(context)
+        raw = self.filepath.strip() or self.directory.strip()
+        if not raw:
+            self.report({'ERROR'}, "Pick a recording file or folder")
+            return {'CANCELLED'}
+        source = Path(bpy.path.abspath(raw))
+        if source.name == "" or not source.exists() and source.parent.is_dir():
+            source = source.parent  # a folder picked in the browser (no file name)
+        out = Path(bpy.path.abspath(self.out_dir)) if self.out_dir.strip() else None
+        try:
+            out, report = convert_source(source, out, None if self.sensor == 'AUTO' else self.sensor,
+                                         self.overwrite)
+        except DepthPoseError as exc:
+            self.report({'ERROR'}, str(exc))
+            return {'CANCELLED'}
+        except ImportError as exc:
+            self.report({'ERROR'}, f"Python package '{exc.name}' is missing from this Blender; "
+                                   "install a Depth Pose build that bundles its wheels")
+            return {'CANCELLED'}
+        for _, why in report.skipped:
+            self.report({'WARNING'}, f"skipped: {why}")
+        self.report({'INFO'}, f"wrote capture {out}: " + ", ".join(
+            f"{n} {name} frames" for name, n in report.frames.items()))
+        settings.capture_dir = str(out)
+        return bpy.ops.depth_pose.import_capture()
+
+
+def _menu(self, context):
+    self.layout.operator(DEPTHPOSE_OT_import_recording.bl_idname,
+                         text="Depth Recording (.mkv, .bag, clouds, TUM)")
+
+
+classes = (DEPTHPOSE_OT_import_capture, DEPTHPOSE_OT_import_recording)
+_register, _unregister = bpy.utils.register_classes_factory(classes)
+
+
+def register():
+    _register()
+    bpy.types.TOPBAR_MT_file_import.append(_menu)
+
+
+def unregister():
+    bpy.types.TOPBAR_MT_file_import.remove(_menu)
+    _unregister()

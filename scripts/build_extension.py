@@ -15,7 +15,7 @@
    in the bpy wheel, or ``--blender`` BINARY) into ``dist/`` and print the zip sizes.
 
 The wheel set is what the add-on imports: scipy (1.17.1 accepts numpy 1.26), Pillow
-(PNG reading; Blender ships none), plyfile, and open3d (``open3d-cpu`` on Linux) with
+(PNG reading; Blender ships none), plyfile, PyAV (``av``: Matroska recordings), and open3d (``open3d-cpu`` on Linux) with
 exactly the packages ``import open3d`` 0.20 cannot do without (found by blocking imports
 one at a time: plotly, dash and what dash 4.5 imports at load). open3d's other declared
 requirements (flask, nbformat, ipywidgets, configargparse) are not needed to import it.
@@ -52,7 +52,10 @@ PURE = [
     "werkzeug==3.1.9",
 ]
 #: Binary wheels, per platform.
-BINARY = ["scipy==1.17.1", "pillow==12.0.0", "pydantic-core==2.50.5", "markupsafe==3.0.4"]
+BINARY = ["scipy==1.17.1", "pillow==12.0.0", "pydantic-core==2.50.5", "markupsafe==3.0.4",
+          # PyAV (FFmpeg inside) reads Azure Kinect / Femto .mkv in Import Recording; wheels
+          # 40.2 MB linux, 32.3 MB windows, 21.8 MB macOS (14+ only) for cp311
+          "av==16.0.1"]
 OPEN3D = {"linux-x64": "open3d-cpu==0.20.0", "windows-x64": "open3d==0.20.0",
           "macos-arm64": "open3d==0.20.0"}
 #: pip platform tags accepted for each Blender platform (newest first).

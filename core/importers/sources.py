@@ -1,0 +1,556 @@
+"""Readers of depth sources: each gives intrinsics and a stream of depth frames.
+
+A reader returns a :class:`Source`: the intrinsics of its frames and an iterator of
+``(label, frame)`` where ``frame`` is (H, W) uint16 in units of ``intrinsics.depth_scale``
+(``raw``: copied losslessly) or (H, W) float metres, or a :class:`DepthPoseError` for a
+frame that could not be read (the conversion reports it and goes on). Heavy readers
+(PyAV for Matroska, open3d for bags and PCD) are imported only by the reader that needs them.
+"""
+from __future__ import annotations
+
+import json
+import re
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Iterator
+
+import numpy as np
+
+from .. import sensors
+from ..capture import KINECT_V2, Intrinsics, read_intrinsics
+from ..errors import DepthPoseError
+
+CLOUD_EXT = (".ply", ".pcd")
+
+
+@dataclass
+class Source:
+    """An opened source. ``skeletons``: label -> Kinect-format skeleton file, if any."""
+
+    path: Path
+    kind: str
+    intrinsics: Intrinsics
+    frames: Iterator
+    raw: bool = True
+    skeletons: dict = field(default_factory=dict)
+    notes: list = field(default_factory=list)
+
+
+def _natural(p: Path):
+    return [int(t) if t.isdigit() else t for t in re.split(r"(\d+)", p.name)]
+
+
+def detect(path: Path) -> str:
+    """Kind of a source: mkv, bag, tum, clouds, pngs (a DepthPoseError if none)."""
+    path = Path(path)
+    if not path.exists():
+        raise DepthPoseError(f"{path}: source not found")
+    if path.is_file():
+        ext = path.suffix.lower()
+        if ext in (".mkv", ".mka", ".webm"):
+            return "mkv"
+        if ext == ".bag":
+            return "bag"
+        raise DepthPoseError(f"{path}: unknown source file type {ext!r}; import takes an Azure "
+                             "Kinect/Femto .mkv, a RealSense .bag, or a folder (PNG frames, "
+                             "TUM RGB-D, PLY/PCD clouds)")
+    if (path / "depth.txt").is_file():
+        return "tum"
+    entries = [p for p in path.iterdir() if p.is_file()]
+    if any(p.suffix.lower() in CLOUD_EXT for p in entries):
+        return "clouds"
+    if any(p.suffix.lower() == ".png" for p in entries):
+        return "pngs"
+    inner = [p for p in entries if p.suffix.lower() in (".mkv", ".bag")]
+    if len(inner) == 1:
+        return detect(inner[0])
+    raise DepthPoseError(f"{path}: no depth frames found (PNG, PLY or PCD files, depth.txt "
+                         "of a TUM sequence, or one .mkv/.bag); see docs/formats.md")
+
+
+def open_source(path: Path, sensor: str | None = None,
+                depth_scale: float | None = None) -> Source:
+    path = Path(path)
+    kind = detect(path)
+    if path.is_dir() and kind in ("mkv", "bag"):
+        path = next(p for p in path.iterdir() if p.suffix.lower() in (".mkv", ".bag"))
+    reader = {"mkv": read_mkv, "bag": read_bag, "tum": read_tum, "clouds": read_clouds,
+              "pngs": read_pngs}[kind]
+    src = reader(path, sensors.sensor(sensor) if sensor else None)
+    if depth_scale is not None:
+        if not src.raw:
+            raise DepthPoseError(f"{path}: --depth-scale applies to stored 16-bit depth; "
+                                 "point clouds are in metres already")
+        if not depth_scale > 0:
+            raise DepthPoseError(f"--depth-scale must be positive, got {depth_scale}")
+        src.intrinsics = replace(src.intrinsics, depth_scale=float(depth_scale))
+    return src
+
+
+# ---- PNG folders -----------------------------------------------------------------------
+
+def _png_intrinsics(folder: Path, size, preset: Intrinsics | None, label: str) -> Intrinsics:
+    """intrinsics.json of the folder, else the --sensor preset, else one matching the size."""
+    for cand in (folder / "intrinsics.json", folder.parent / "intrinsics.json"):
+        if cand.is_file():
+            return read_intrinsics(cand)
+    if preset is not None:
+        if (preset.width, preset.height) != tuple(size):
+            raise DepthPoseError(f"{folder}: frames are {size[0]}x{size[1]} but the sensor "
+                                 f"preset is {preset.width}x{preset.height}; pick another "
+                                 f"--sensor ({', '.join(sensors.matching_sensors(*size)) or 'none matches: write intrinsics.json'})")
+        return preset
+    if tuple(size) == (KINECT_V2.width, KINECT_V2.height):
+        return KINECT_V2
+    names = sensors.matching_sensors(*size)
+    hint = (f"presets of that size: {', '.join(names)}; pass --sensor {names[0]} (or another)"
+            if names else "no preset has that size: add intrinsics.json (docs/formats.md)")
+    raise DepthPoseError(f"{folder}: {label} {size[0]}x{size[1]} and no intrinsics.json; {hint}")
+
+
+def _png_size(path: Path):
+    from PIL import Image
+
+    from ..capture import _check_png_magic
+    _check_png_magic(path)
+    try:
+        with Image.open(path) as img:
+            return img.size
+    except Exception as exc:  # noqa: BLE001 (any Pillow failure is a bad file)
+        raise DepthPoseError(f"{path}: cannot read the PNG ({exc})") from None
+
+
+def _read_png_raw(path: Path, intr: Intrinsics):
+    from ..capture import _read_png_uint16
+    try:
+        return _read_png_uint16(path, intr)
+    except DepthPoseError as exc:
+        return exc
+
+
+def _png_list(folder: Path) -> list[Path]:
+    files = sorted((p for p in folder.iterdir() if p.suffix.lower() == ".png"
+                    and not p.name.startswith(".")), key=_natural)
+    depth = [p for p in files if p.name.lower().startswith("depth")]
+    return depth or files
+
+
+def read_pngs(folder: Path, preset: Intrinsics | None) -> Source:
+    files = _png_list(folder)
+    size = None
+    for f in files:  # the first readable header gives the size
+        try:
+            size = _png_size(f)
+            break
+        except DepthPoseError:
+            continue
+    if size is None:
+        raise DepthPoseError(f"{folder}: none of the {len(files)} PNG files is readable")
+    intr = _png_intrinsics(folder, size, preset, "frames are")
+    skel = {}
+    for f in files:
+        m = re.match(r"^depth_(\d+)\.png$", f.name)
+        if m and (folder / f"skeleton_{m.group(1)}.json").is_file():
+            skel[f.name] = folder / f"skeleton_{m.group(1)}.json"
+    return Source(folder, "pngs", intr, ((f.name, _read_png_raw(f, intr)) for f in files),
+                  skeletons=skel)
+
+
+# ---- TUM RGB-D -------------------------------------------------------------------------
+
+def read_tum(folder: Path, preset: Intrinsics | None) -> Source:
+    """TUM RGB-D layout: depth.txt lists 'timestamp filename' (comments with #)."""
+    listing = folder / "depth.txt"
+    files = []
+    for n, line in enumerate(listing.read_text(encoding="utf-8", errors="replace").splitlines()):
+        line = line.strip()
+        if not line or line.startswith("#"):
+            continue
+        parts = line.split()
+        if len(parts) < 2:
+            raise DepthPoseError(f"{listing}: line {n + 1} is not 'timestamp filename'")
+        files.append(folder / parts[1])
+    if not files:
+        raise DepthPoseError(f"{listing}: lists no depth frames")
+    notes = []
+    if preset is None:
+        m = re.search(r"freiburg([123])", str(folder.resolve()))
+        if m:
+            preset = sensors.SENSORS[f"tum_fr{m.group(1)}"]
+            notes.append(f"TUM intrinsics of Freiburg {m.group(1)} (from the folder name)")
+        else:
+            preset = replace(sensors.KINECT_V1, depth_scale=1 / 5000)
+            notes.append("no 'freiburg1/2/3' in the folder name: TUM's default intrinsics "
+                         "(fx fy 525, cx 319.5, cy 239.5); pass --sensor tum_fr1/2/3 for its own")
+    intr = preset
+    if (folder / "intrinsics.json").is_file():
+        intr = read_intrinsics(folder / "intrinsics.json")
+    return Source(folder, "tum", intr, ((f.name, _read_png_raw(f, intr)) for f in files),
+                  notes=notes)
+
+
+# ---- point clouds ----------------------------------------------------------------------
+
+def _read_ply(path: Path):
+    """(N, 3) float64 and (width, height) if organised (PCL's obj_info num_cols/num_rows)."""
+    from plyfile import PlyData
+
+    try:
+        ply = PlyData.read(str(path))
+        v = ply["vertex"]
+        pts = np.column_stack([np.asarray(v[c], dtype=np.float64) for c in ("x", "y", "z")])
+    except Exception as exc:  # noqa: BLE001 (plyfile raises many kinds on a bad file)
+        raise DepthPoseError(f"{path}: cannot read the PLY ({exc}); re-export it") from None
+    info = " ".join(ply.obj_info)
+    cols = re.search(r"num_cols\s+(\d+)", info)
+    rows = re.search(r"num_rows\s+(\d+)", info)
+    grid = (int(cols.group(1)), int(rows.group(1))) if cols and rows else None
+    return pts, grid
+
+
+def _read_pcd(path: Path):
+    """(N, 3) float64 (NaN kept, file order) and (width, height) when height > 1."""
+    try:
+        with open(path, "rb") as f:
+            header = {}
+            while True:
+                line = f.readline()
+                if not line:
+                    raise ValueError("no DATA line")
+                text = line.decode("ascii", "replace").strip()
+                if not text or text.startswith("#"):
+                    continue
+                key, _, value = text.partition(" ")
+                header[key.upper()] = value.split()
+                if key.upper() == "DATA":
+                    break
+        width, height = int(header["WIDTH"][0]), int(header["HEIGHT"][0])
+    except (OSError, ValueError, KeyError, IndexError) as exc:
+        raise DepthPoseError(f"{path}: not a readable PCD ({exc})") from None
+    import open3d as o3d
+
+    pc = o3d.t.io.read_point_cloud(str(path), remove_nan_points=False,
+                                   remove_infinite_points=False)
+    if "positions" not in pc.point:
+        raise DepthPoseError(f"{path}: open3d cannot read this PCD (corrupt or truncated)")
+    pts = pc.point.positions.numpy().astype(np.float64)
+    grid = (width, height) if height > 1 and len(pts) == width * height else None
+    return pts, grid
+
+
+def _grid_intrinsics(pts: np.ndarray, grid, path: Path) -> Intrinsics:
+    """An organised cloud's own pinhole: least squares u = fx x/z + cx, v = fy y/z + cy."""
+    w, h = grid
+    ok = np.isfinite(pts).all(axis=1) & (pts[:, 2] > 0)
+    if ok.sum() < 10:
+        raise DepthPoseError(f"{path}: organised cloud with fewer than 10 valid points")
+    idx = np.nonzero(ok)[0]
+    u, v = (idx % w).astype(np.float64), (idx // w).astype(np.float64)
+    a = pts[idx, 0] / pts[idx, 2]
+    b = pts[idx, 1] / pts[idx, 2]
+    (fx, cx), res_u = np.linalg.lstsq(np.column_stack((a, np.ones_like(a))), u, rcond=None)[:2]
+    (fy, cy), res_v = np.linalg.lstsq(np.column_stack((b, np.ones_like(b))), v, rcond=None)[:2]
+    rms = np.sqrt((np.sum(res_u) + np.sum(res_v)) / (2 * len(idx))) if len(res_u) else 0.0
+    if not (fx > 0 and fy > 0) or rms > 0.5:
+        raise DepthPoseError(f"{path}: organised cloud is not one pinhole image (grid fit "
+                             f"residual {rms:.2f} px); save it unorganised (height 1) or add "
+                             "intrinsics.json")
+    return Intrinsics(width=w, height=h, fx=float(fx), fy=float(fy), cx=float(cx), cy=float(cy))
+
+
+def project_points(pts: np.ndarray, intr: Intrinsics) -> tuple[np.ndarray, int]:
+    """Unorganised (N, 3) metres -> (H, W) float depth (nearest point per pixel), outside count."""
+    ok = np.isfinite(pts).all(axis=1) & (pts[:, 2] > 0)
+    p = pts[ok]
+    u = np.rint(p[:, 0] * intr.fx / p[:, 2] + intr.cx).astype(np.int64)
+    v = np.rint(p[:, 1] * intr.fy / p[:, 2] + intr.cy).astype(np.int64)
+    inside = (u >= 0) & (u < intr.width) & (v >= 0) & (v < intr.height)
+    depth = np.full(intr.height * intr.width, np.inf)
+    np.minimum.at(depth, v[inside] * intr.width + u[inside], p[inside, 2])
+    depth[~np.isfinite(depth)] = 0.0
+    return depth.reshape(intr.height, intr.width), int((~inside).sum())
+
+
+def read_clouds(folder: Path, preset: Intrinsics | None) -> Source:
+    files = sorted((p for p in folder.iterdir() if p.suffix.lower() in CLOUD_EXT),
+                   key=_natural)
+    json_intr = folder / "intrinsics.json" if (folder / "intrinsics.json").is_file() else \
+        folder.parent / "intrinsics.json" if (folder.parent / "intrinsics.json").is_file() else None
+    virtual = read_intrinsics(json_intr) if json_intr else preset
+    notes: list[str] = []
+    first = None
+    for f in files:  # organisation of the first readable cloud fixes the frame size
+        try:
+            first = (_read_pcd if f.suffix.lower() == ".pcd" else _read_ply)(f)
+            break
+        except DepthPoseError:
+            continue
+    if first is None:
+        raise DepthPoseError(f"{folder}: none of the {len(files)} clouds is readable")
+    if first[1] is not None and virtual is None:
+        intr = _grid_intrinsics(first[0], first[1], files[0])
+        notes.append(f"organised clouds: intrinsics from the grid ({intr.width}x{intr.height}, "
+                     f"fx {intr.fx:.2f}, fy {intr.fy:.2f}, cx {intr.cx:.2f}, cy {intr.cy:.2f})")
+    else:
+        intr = virtual or KINECT_V2
+        if virtual is None:
+            notes.append("unorganised clouds without intrinsics.json or --sensor: projected "
+                         "through the Kinect v2 default camera")
+    intr = replace(intr, depth_scale=0.001)
+
+    def frames():
+        for f in files:
+            try:
+                pts, grid = (_read_pcd if f.suffix.lower() == ".pcd" else _read_ply)(f)
+                if grid is not None and virtual is None:
+                    if grid != (intr.width, intr.height):
+                        raise DepthPoseError(f"{f}: organised {grid[0]}x{grid[1]}, but the first "
+                                             f"cloud was {intr.width}x{intr.height}")
+                    z = pts[:, 2].reshape(grid[1], grid[0])
+                    depth = np.where(np.isfinite(z) & (z > 0), z, 0.0)
+                else:
+                    depth, outside = project_points(pts, intr)
+                    if outside:
+                        notes.append(f"{f.name}: {outside} points outside the virtual camera's view")
+                if not (depth > 0).any():
+                    raise DepthPoseError(f"{f}: no point in front of the camera (z > 0)")
+                yield f.name, depth
+            except DepthPoseError as exc:
+                yield f.name, exc
+    skel = {}
+    for f in files:
+        m = re.match(r"^frame_(\d+)\.(ply|pcd)$", f.name.lower())
+        if m and (folder / f"skeleton_{m.group(1)}.json").is_file():
+            skel[f.name] = folder / f"skeleton_{m.group(1)}.json"
+    return Source(folder, "clouds", intr, frames(), raw=False, skeletons=skel, notes=notes)
+
+
+# ---- Azure Kinect / Orbbec Femto Matroska ----------------------------------------------
+
+#: k4a depth mode tag -> (binned sensor size, crop offset, output size): the Sensor SDK's
+#: mode table (transformation_get_mode_specific_depth_camera_calibration).
+K4A_MODES = {"NFOV_2X2BINNED": (512, (96, 90), (320, 288)),
+             "NFOV_UNBINNED": (1024, (192, 180), (640, 576)),
+             "WFOV_2X2BINNED": (512, (0, 0), (512, 512)),
+             "WFOV_UNBINNED": (1024, (0, 0), (1024, 1024)),
+             "PASSIVE_IR": (1024, (0, 0), (1024, 1024))}
+
+
+def k4a_depth_intrinsics(calibration: dict, mode: str, path: Path) -> Intrinsics:
+    """The depth camera's pinhole for ``mode`` from a k4a calibration.json (distortion dropped)."""
+    try:
+        cams = calibration["CalibrationInformation"]["Cameras"]
+        cam = next(c for c in cams if c.get("Purpose") == "CALIBRATION_CameraPurposeDepth")
+        cx, cy, fx, fy = (float(x) for x in cam["Intrinsics"]["ModelParameters"][:4])
+    except (KeyError, TypeError, ValueError, StopIteration):
+        raise DepthPoseError(f"{path}: calibration.json has no depth camera intrinsics") from None
+    binned, crop, size = K4A_MODES[mode]
+    base = sensors.AZURE_NFOV if "NFOV" in mode else sensors.AZURE_WFOV
+    rng = {"NFOV_2X2BINNED": sensors.AZURE_NFOV_BINNED, "NFOV_UNBINNED": sensors.AZURE_NFOV,
+           "WFOV_2X2BINNED": sensors.AZURE_WFOV_BINNED}.get(mode, base)
+    return Intrinsics(width=size[0], height=size[1], fx=fx * binned, fy=fy * binned,
+                      cx=cx * binned - crop[0] - 0.5, cy=cy * binned - crop[1] - 0.5,
+                      depth_scale=0.001, depth_min=rng.depth_min, depth_max=rng.depth_max,
+                      fps=rng.fps)
+
+
+def read_mkv(path: Path, preset: Intrinsics | None) -> Source:
+    """Azure Kinect / Femto recording: the DEPTH track (16-bit mm) and calibration.json."""
+    try:
+        import av
+    except ImportError:
+        raise DepthPoseError("reading .mkv needs the Python package 'av' (PyAV); install it "
+                             "with 'pip install av' or use a Depth Pose build that bundles it") from None
+    try:
+        container = av.open(str(path))
+    except (av.error.FFmpegError, OSError) as exc:
+        raise DepthPoseError(f"{path}: cannot open as Matroska ({exc}); the file is corrupt "
+                             "or not a recording") from None
+    video = [s for s in container.streams.video]
+    depth = [s for s in video if s.metadata.get("title", "").upper() == "DEPTH"
+             or "K4A_DEPTH_MODE" in s.metadata]
+    if not depth:
+        depth = [s for s in video if s.codec_context.format is not None
+                 and s.codec_context.format.name.startswith("gray16")]
+    if not depth:
+        container.close()
+        raise DepthPoseError(f"{path}: no depth track (an Azure Kinect recording has a track "
+                             "titled DEPTH); was it recorded with depth off?")
+    stream = depth[0]
+    fmt = stream.codec_context.format.name if stream.codec_context.format else "gray16be"
+    dtype = ">u2" if fmt.endswith("be") else "<u2"
+    w, h = stream.codec_context.width, stream.codec_context.height
+    mode = stream.metadata.get("K4A_DEPTH_MODE")
+    calib = None
+    for att in container.streams.attachments:
+        if att.name.lower().endswith("calibration.json"):
+            try:
+                calib = json.loads(bytes(att.data).decode("utf-8"))
+            except (UnicodeDecodeError, ValueError):
+                raise DepthPoseError(f"{path}: the calibration.json attachment is not JSON") from None
+    notes = []
+    if mode is None:
+        mode = next((m for m, (_, _, s) in K4A_MODES.items() if s == (w, h)), None)
+    if calib is not None and mode in K4A_MODES and K4A_MODES[mode][2] == (w, h):
+        intr = k4a_depth_intrinsics(calib, mode, path)
+        notes.append(f"intrinsics from the recording's calibration.json ({mode})")
+    elif preset is not None and (preset.width, preset.height) == (w, h):
+        intr = preset
+    else:
+        names = sensors.matching_sensors(w, h)
+        if not names:
+            container.close()
+            raise DepthPoseError(f"{path}: depth {w}x{h} without calibration and no preset of "
+                                 "that size; add intrinsics with --sensor or intrinsics.json")
+        intr = sensors.SENSORS[names[0]]
+        notes.append(f"no calibration attachment: intrinsics of the {names[0]} preset")
+    rate = stream.average_rate or stream.guessed_rate
+    if rate:
+        intr = replace(intr, fps=float(rate))
+
+    def frames():
+        n = 0
+        try:
+            for packet in container.demux(stream):
+                if packet.size == 0:
+                    continue
+                label = f"depth frame {n} (pts {packet.pts})"
+                n += 1
+                data = bytes(packet)
+                if len(data) != w * h * 2:
+                    yield label, DepthPoseError(f"{path}: {label}: {len(data)} bytes, expected "
+                                                f"{w * h * 2} ({w}x{h} 16-bit); frame skipped")
+                    continue
+                yield label, np.frombuffer(data, dtype=dtype).reshape(h, w).astype(np.uint16)
+        except av.error.FFmpegError as exc:
+            yield f"depth frame {n}", DepthPoseError(f"{path}: stopped reading at depth frame "
+                                                     f"{n} ({exc}); the file is truncated")
+        finally:
+            container.close()
+    return Source(path, "mkv", intr, frames(), notes=notes)
+
+
+# ---- RealSense bag ---------------------------------------------------------------------
+
+#: librealsense's rosbag topics (its ros_topic naming: device, sensor, stream index).
+_RS_DEPTH_IMAGE = re.compile(r"^/device_(\d+)/sensor_(\d+)/Depth_(\d+)/image/data$")
+
+
+def read_bag(path: Path, preset: Intrinsics | None) -> Source:
+    """RealSense Viewer recording (rosbag 1 in librealsense's topic layout).
+
+    With the pure-Python ``rosbags`` package installed: the raw depth stream, every
+    frame, the depth camera's own camera_info and Depth Units. Without it: open3d's
+    RSBagReader (shipped with the add-on), which gives librealsense's depth aligned to the
+    colour camera, with the colour intrinsics, one frame per colour frame.
+    """
+    try:
+        import rosbags  # noqa: F401
+    except ImportError:
+        return _read_bag_open3d(path, preset)
+    return _read_bag_rosbags(path, preset)
+
+
+def _read_bag_rosbags(path: Path, preset: Intrinsics | None) -> Source:
+    from rosbags.rosbag1 import Reader, ReaderError
+    from rosbags.typesys import Stores, get_typestore
+
+    store = get_typestore(Stores.ROS1_NOETIC)
+    try:
+        reader = Reader(path)
+        reader.open()
+    except (ReaderError, OSError, ValueError) as exc:
+        raise DepthPoseError(f"{path}: not a readable ROS bag ({exc}); re-record it or export "
+                             "it from the RealSense Viewer") from None
+    image = [c for c in reader.connections if _RS_DEPTH_IMAGE.match(c.topic)]
+    if not image:
+        reader.close()
+        raise DepthPoseError(f"{path}: no RealSense depth stream (topic /device_0/sensor_N/"
+                             "Depth_0/image/data); was it recorded with depth on?")
+    dev, sen, idx = _RS_DEPTH_IMAGE.match(image[0].topic).groups()
+    prefix = f"/device_{dev}/sensor_{sen}"
+    info = [c for c in reader.connections if c.topic == f"{prefix}/Depth_{idx}/info/camera_info"]
+    units = [c for c in reader.connections if c.topic == f"{prefix}/option/Depth Units/value"]
+    k = None
+    for conn, _, raw in reader.messages(connections=info):
+        msg = store.deserialize_ros1(raw, conn.msgtype)
+        k = (int(msg.width), int(msg.height), np.asarray(msg.K, dtype=np.float64).reshape(3, 3))
+        break
+    scale = 0.001  # librealsense's default Depth Units (1 mm) where the bag has none
+    for conn, _, raw in reader.messages(connections=units):
+        scale = float(f"{store.deserialize_ros1(raw, conn.msgtype).data:.6g}")
+        break
+    stamps = [t for _, t, _ in reader.messages(connections=image)]
+    fps = 30.0
+    if len(stamps) > 1:
+        fps = float(f"{1e9 / np.median(np.diff(stamps)):.3g}")
+    notes = ["raw depth stream and its camera_info (rosbags)"]
+    if k is None or not k[2][0, 0] > 0:
+        if preset is None:
+            reader.close()
+            raise DepthPoseError(f"{path}: no camera_info for the depth stream; pass --sensor "
+                                 "realsense_d435 (or another) for its intrinsics")
+        intr = replace(preset, depth_scale=scale)
+        notes = [f"no camera_info: intrinsics of the --sensor preset"]
+    else:
+        w, h, K = k
+        rng = preset or sensors.REALSENSE_D435
+        intr = Intrinsics(width=w, height=h, fx=float(K[0, 0]), fy=float(K[1, 1]),
+                          cx=float(K[0, 2]), cy=float(K[1, 2]), depth_scale=scale,
+                          depth_min=rng.depth_min, depth_max=rng.depth_max, fps=fps)
+
+    def frames():
+        try:
+            for n, (conn, t, raw) in enumerate(reader.messages(connections=image)):
+                label = f"depth frame {n} (t {t / 1e9:.3f} s)"
+                try:
+                    msg = store.deserialize_ros1(raw, conn.msgtype)
+                    if msg.encoding not in ("mono16", "16UC1", "z16"):
+                        raise ValueError(f"encoding {msg.encoding}, not 16-bit depth")
+                    dtype = ">u2" if msg.is_bigendian else "<u2"
+                    rows = np.frombuffer(bytes(msg.data), dtype=np.uint8).reshape(msg.height, msg.step)
+                    d = rows[:, :2 * msg.width].copy().view(dtype).reshape(msg.height, msg.width)
+                except (ValueError, TypeError, KeyError) as exc:
+                    yield label, DepthPoseError(f"{path}: {label}: unreadable image ({exc}); "
+                                                "frame skipped")
+                    continue
+                yield label, d.astype(np.uint16)
+        finally:
+            reader.close()
+    return Source(path, "bag", intr, frames(), notes=notes)
+
+
+def _read_bag_open3d(path: Path, preset: Intrinsics | None) -> Source:
+    import open3d as o3d
+
+    reader = o3d.t.io.RSBagReader()
+    if not reader.open(str(path)):
+        raise DepthPoseError(f"{path}: not a readable RealSense bag (librealsense could not "
+                             "open it); re-record it or export it from the RealSense Viewer")
+    meta = reader.metadata
+    k = np.asarray(meta.intrinsics.intrinsic_matrix, dtype=np.float64)
+    # stored units per metre; a float32 in the bag (999.99994 for 1 mm): 6 digits
+    units = float(f"{float(meta.depth_scale):.6g}") or 1000.0
+    intr = Intrinsics(width=int(meta.width), height=int(meta.height), fx=float(k[0, 0]),
+                      fy=float(k[1, 1]), cx=float(k[0, 2]), cy=float(k[1, 2]),
+                      depth_scale=1.0 / units,
+                      depth_min=(preset or sensors.REALSENSE_D435).depth_min,
+                      depth_max=(preset or sensors.REALSENSE_D435).depth_max,
+                      fps=float(meta.fps) or 30.0)
+
+    def frames():
+        n = 0
+        try:
+            while not reader.is_eof():
+                im = reader.next_frame()
+                d = np.asarray(im.depth)
+                if d.size == 0:
+                    continue
+                d = d.reshape(d.shape[0], d.shape[1])
+                yield f"depth frame {n}", d.astype(np.uint16)
+                n += 1
+        finally:
+            reader.close()
+    return Source(path, "bag", intr, frames(),
+                  notes=["read by open3d's RSBagReader: depth aligned to the colour camera, "
+                         "colour intrinsics (install 'rosbags' for the raw depth stream)"])
