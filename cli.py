@@ -355,8 +355,11 @@ def _depth_stats(raw, intr) -> dict:
     top = np.argsort(counts)[::-1][:3]
     sentinels = [int(codes[i]) for i in top if counts[i] > _SENTINEL_SHARE * vals.size
                  and not intr.depth_min <= codes[i] * intr.depth_scale <= intr.depth_max]
-    inside = (m >= intr.depth_min) & (m <= intr.depth_max)
     keep = ~np.isin(vals, sentinels)
+    lo, hi = _PLAUSIBLE_MEDIAN_M
+    if sentinels and not (keep.any() and lo <= np.median(m[keep]) <= hi):
+        sentinels, keep = [], np.ones_like(keep)  # the rest is no real depth either: a unit problem
+    inside = (m >= intr.depth_min) & (m <= intr.depth_max)
     return {"valid": int(vals.size), "median": float(np.median(m[keep])) if keep.any() else 0.0,
             "inside": float(inside.mean()), "sentinels": sentinels,
             "sentinel_share": float((~keep).mean())}

@@ -217,3 +217,34 @@ def test_check_command_exit_codes(capture_dir, tmp_path, capsys):
     captured = capsys.readouterr()
     assert captured.err.count("\n") == 2 and "depth_0000.png" in captured.err and "depth_0002.png" in captured.err
     assert "turntable: 3 frames" in captured.out and "poses: 2 frames" in captured.out
+
+
+# ---- check: every bad file, median depth, sentinels, files that are not PNG -------------
+
+def test_check_lists_every_bad_file_and_sentinels(tmp_path, capsys):
+    root = make_capture(tmp_path / "cap", turntable=4, poses=2)
+    t = root / "turntable"
+    (t / "depth_0001.png").write_bytes(b"8BPS\x00\x01" + b"\x00" * 200)      # a PSD named .png
+    (t / "depth_0002.png").write_bytes((t / "depth_0003.png").read_bytes()[:300])  # truncated
+    d = _depth(9)
+    d[:, :200] = 65.0  # stored 65000: a background code beyond the 4.5 m range
+    cap.write_depth_png(root / "poses" / "depth_0001.png", d, INTR)
+    code = cli_main(["check", str(root)])
+    out, err = capsys.readouterr()
+    assert code == 1
+    errors = err.strip().splitlines()
+    assert any("depth_0001.png: not a PNG file (a Photoshop PSD file named .png)" in e for e in errors)
+    assert any("depth_0002.png" in e and "cannot read the PNG" in e for e in errors)
+    sentinel = [e for e in errors if "stored value 65000" in e]
+    assert len(sentinel) == 1 and "poses/depth_0001.png" in sentinel[0] and "sentinel" in sentinel[0]
+    assert len(errors) == 3, errors
+    # median of the readable frames (wall 3 m, person 2-2.2 m) and the share inside range
+    assert "turntable: 4 frames" in out and "median depth 3.00 m" in out
+    assert "100% of readings inside 0.5-4.5 m" in out
+
+
+def test_open_capture_names_a_file_that_is_not_png(tmp_path):
+    root = make_capture(tmp_path / "cap")
+    (root / "poses" / "depth_0001.png").write_bytes(b"\xff\xd8\xff\xe0JFIF" + b"\0" * 50)
+    with pytest.raises(DepthPoseError, match=r"depth_0001\.png: not a PNG file \(a JPEG file"):
+        cap.open_capture(root)

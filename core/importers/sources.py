@@ -377,8 +377,11 @@ def read_mkv(path: Path, preset: Intrinsics | None) -> Source:
         raise DepthPoseError(f"{path}: no depth track (an Azure Kinect recording has a track "
                              "titled DEPTH); was it recorded with depth off?")
     stream = depth[0]
-    fmt = stream.codec_context.format.name if stream.codec_context.format else "gray16be"
-    dtype = ">u2" if fmt.endswith("be") else "<u2"
+    # k4arecorder's depth track is FourCC b16g: 16-bit big-endian millimetres, whatever
+    # pixel format FFmpeg guesses from the bitmap header; other tracks say it in the format
+    fmt = stream.codec_context.format.name if stream.codec_context.format else ""
+    k4a = stream.metadata.get("title", "").upper() == "DEPTH" or "K4A_DEPTH_MODE" in stream.metadata
+    dtype = "<u2" if fmt == "gray16le" and not k4a else ">u2"
     w, h = stream.codec_context.width, stream.codec_context.height
     mode = stream.metadata.get("K4A_DEPTH_MODE")
     calib = None
