@@ -424,3 +424,89 @@ def test_existing_out_is_not_overwritten(tmp_path, capsys):
     assert (tmp_path / "mine" / "notes.txt").read_text() == "precious"
     assert _run(capsys, "import", MKV, "--out", tmp_path / "cap")[0] == 0
     assert _run(capsys, "import", MKV, "--out", tmp_path / "cap", "--overwrite")[0] == 0
+
+
+# ---- a capture delivered three other ways fits as well as the original ------------------
+
+def _fit_mpjpe(capture: Path, out: Path, truth, *extra) -> np.ndarray:
+    """Per-frame MPJPE (mm) of ``fit CAPTURE`` against the synthetic truth."""
+    code = cli_main(["fit", str(capture), "--out", str(out), "--no-scene", "--quiet", *map(str, extra)])
+    assert code == 0
+    frames = json.loads((out / "results.json").read_text())["frames"]
+    assert all("error" not in f for f in frames), frames
+    return np.array([1000 * np.linalg.norm(np.array(list(f["joints"].values()))
+                                           - truth.pose_joints[f["frame"]], axis=1).mean()
+                     for f in frames])
+
+
+@pytest.fixture(scope="module")
+def delivered(tmp_path_factory):
+    """A small synthetic capture (16 turntable, 3 pose frames), its fit, and the capture
+    re-delivered as per-frame PLY clouds and as 640x480 TUM-layout PNGs (poses only)."""
+    from plyfile import PlyData, PlyElement
+
+    from depth_pose.core import synth
+
+    base = tmp_path_factory.mktemp("delivered")
+    capd, truth_dir = synth.write_synthetic_capture(base / "cap", seed=7, turntable_frames=16,
+                                                    pose_frames=3)
+    truth = synth.read_truth(truth_dir)
+    original = cap.open_capture(capd)
+    intr = original.intrinsics
+    clouds = base / "clouds"          # CAPTURE_FORMAT.md's point-cloud capture, no intrinsics
+    for seq, frames in (("turntable", original.turntable), ("poses", original.poses)):
+        (clouds / seq).mkdir(parents=True)
+        for f in frames:
+            p = intr.back_project(original.depth(f))
+            v = np.empty(len(p), dtype=[("x", "f4"), ("y", "f4"), ("z", "f4")])
+            v["x"], v["y"], v["z"] = p.T
+            PlyData([PlyElement.describe(v, "vertex")]).write(str(clouds / seq / f"frame_{f.index:04d}.ply"))
+            if f.skeleton:
+                shutil.copy(f.skeleton, clouds / seq / f"skeleton_{f.index:04d}.json")
+    # 640x480 with matching intrinsics: the same rays, the frame padded (64, 28) px
+    wide = cap.Intrinsics(width=640, height=480, fx=intr.fx, fy=intr.fy, cx=intr.cx + 64,
+                          cy=intr.cy + 28, depth_scale=1 / 5000)
+    tum = base / "tum"
+    (tum / "depth").mkdir(parents=True)
+    cap.write_intrinsics(tum / "intrinsics.json", wide)
+    lines = []
+    for f in original.poses:
+        raw = np.zeros((480, 640), dtype=np.uint16)
+        raw[28:28 + 424, 64:64 + 512] = np.asarray(Image.open(f.depth), dtype=np.uint16) * 5
+        Image.fromarray(raw).save(tum / "depth" / f"{f.index:06d}.png")
+        lines.append(f"{f.index}.0 depth/{f.index:06d}.png")
+    (tum / "depth.txt").write_text("\n".join(lines) + "\n")
+    fit0 = _fit_mpjpe(capd, base / "fit0", truth)
+    return {"base": base, "capture": capd, "truth": truth, "clouds": clouds, "tum": tum,
+            "fit0": fit0, "original": original}
+
+
+def test_ply_delivery_reads_back_and_fits_as_well(delivered, capsys):
+    d = delivered
+    out = d["base"] / "from_clouds"
+    rep = import_source(d["clouds"], out)
+    assert rep.frames == {"turntable": 16, "poses": 3} and rep.skeletons["poses"] == 3
+    again = cap.open_capture(out)
+    for a, b in zip(d["original"].turntable + d["original"].poses, again.turntable + again.poses):
+        assert np.array_equal(_read_png(a.depth), _read_png(b.depth))  # every mm, every pixel
+    mpjpe = _fit_mpjpe(out, d["base"] / "fit_clouds", d["truth"])
+    with capsys.disabled():
+        print(f"\n  MPJPE original {d['fit0'].round(1)} mm, from PLY clouds {mpjpe.round(1)} mm")
+    assert np.abs(mpjpe.mean() - d["fit0"].mean()) <= 5.0
+
+
+def test_640x480_tum_delivery_without_turntable_fits_with_the_rig(delivered, capsys):
+    d = delivered
+    out = d["base"] / "from_tum"
+    # TUM folders carry no skeletons: the tracker's files come along with --skeleton
+    rep = import_source(d["tum"], out, skeleton=d["capture"] / "poses")
+    assert rep.frames == {"poses": 3} and rep.skeletons == {"poses": 3}
+    assert rep.intrinsics.width == 640
+    again = cap.open_capture(out, require_turntable=False)
+    for a, b in zip(d["original"].poses, again.poses):
+        za, zb = d["original"].depth(a), again.depth(b)
+        assert np.abs(zb[28:452, 64:576] - za).max() < 1e-6 and not zb[:28].any()
+    mpjpe = _fit_mpjpe(out, d["base"] / "fit_tum", d["truth"], "--rig", d["base"] / "fit0")
+    with capsys.disabled():
+        print(f"\n  MPJPE original {d['fit0'].round(1)} mm, 640x480 TUM with --rig {mpjpe.round(1)} mm")
+    assert np.abs(mpjpe.mean() - d["fit0"].mean()) <= 5.0

@@ -182,6 +182,8 @@ def read_tum(folder: Path, preset: Intrinsics | None) -> Source:
             preset = replace(sensors.KINECT_V1, depth_scale=1 / 5000)
             notes.append("no 'freiburg1/2/3' in the folder name: TUM's default intrinsics "
                          "(fx fy 525, cx 319.5, cy 239.5); pass --sensor tum_fr1/2/3 for its own")
+    else:  # a preset's camera, TUM's storage: 5000 per metre
+        preset = replace(preset, depth_scale=1 / 5000)
     intr = preset
     if (folder / "intrinsics.json").is_file():
         intr = read_intrinsics(folder / "intrinsics.json")
