@@ -51,14 +51,17 @@ TUM_FR1 = Intrinsics(fx=517.3, fy=516.5, cx=318.6, cy=255.3, **_TUM)
 TUM_FR2 = Intrinsics(fx=520.9, fy=521.0, cx=325.1, cy=249.7, **_TUM)
 TUM_FR3 = Intrinsics(fx=535.4, fy=539.2, cx=320.1, cy=247.6, **_TUM)
 
-#: Intel RealSense D435 / D455 depth at 640x480, 1 mm units. Focal lengths are typical
-#: values of units in this mode (librealsense reports each unit's own, which a .bag
-#: carries; expect +-3 %); principal point at the image centre. Ranges: Intel's product
-#: pages (D435 ideal 0.3-3 m; D455 0.6-6 m).
-REALSENSE_D435 = Intrinsics(width=640, height=480, fx=385.0, fy=385.0, cx=319.5, cy=239.5,
-                            depth_scale=0.001, depth_min=0.3, depth_max=3.0, fps=30.0)
-REALSENSE_D455 = Intrinsics(width=640, height=480, fx=390.0, fy=390.0, cx=319.5, cy=239.5,
-                            depth_scale=0.001, depth_min=0.6, depth_max=6.0, fps=30.0)
+#: Intel RealSense D435 at 640x480, 1 mm units: one unit's factory calibration (the
+#: librealsense unit-test recording in tests/data/real, "Intel RealSense D435", depth
+#: camera_info). D455: no unit's calibration at hand; both have an 87 degree depth field
+#: of view (Intel's datasheet), so the D435 unit's focal length, principal point at the
+#: centre. A .bag carries its own unit's numbers and is read with those. Ranges: Intel's
+#: product pages (D435 ideal 0.3-3 m; D455 0.6-6 m).
+REALSENSE_D435 = Intrinsics(width=640, height=480, fx=390.4315, fy=390.4315, cx=331.3879,
+                            cy=242.1873, depth_scale=0.001, depth_min=0.3, depth_max=3.0,
+                            fps=30.0)
+REALSENSE_D455 = Intrinsics(width=640, height=480, fx=390.4315, fy=390.4315, cx=319.5,
+                            cy=239.5, depth_scale=0.001, depth_min=0.6, depth_max=6.0, fps=30.0)
 
 #: name -> intrinsics. Orbbec Femto Bolt / Femto Mega run the Azure Kinect's depth modes
 #: (same sizes and ranges, Orbbec's specification); without one of their factory
