@@ -510,3 +510,36 @@ def test_640x480_tum_delivery_without_turntable_fits_with_the_rig(delivered, cap
     with capsys.disabled():
         print(f"\n  MPJPE original {d['fit0'].round(1)} mm, 640x480 TUM with --rig {mpjpe.round(1)} mm")
     assert np.abs(mpjpe.mean() - d["fit0"].mean()) <= 5.0
+
+
+# ---- inside Blender: the same converter from the file browser ---------------------------
+
+def test_blender_import_recording_converts_and_imports(bpy, scene, addon, tmp_path):
+    import importlib
+
+    glue = importlib.import_module(addon.__name__ + ".bpy_glue")
+    shutil.copy(MKV, tmp_path / "rec.mkv")
+    scene.depth_pose.import_stride = 4
+    assert bpy.ops.depth_pose.import_recording(filepath=str(tmp_path / "rec.mkv")) == {'FINISHED'}
+    out = tmp_path / "rec_capture"
+    assert (out / "intrinsics.json").is_file() and (out / "poses" / "depth_0000.png").is_file()
+    assert Path(bpy.path.abspath(scene.depth_pose.capture_dir)) == out
+    frames = [o for o in bpy.data.objects if o.get(glue.ROLE) == "frame"]
+    assert len(frames) == 1 and len(frames[0].data.vertices) > 1000
+    # again: the capture exists, so the operator says so in one line instead of replacing it
+    with pytest.raises(RuntimeError, match="rec_capture: already exists; pass --overwrite"):
+        bpy.ops.depth_pose.import_recording(filepath=str(tmp_path / "rec.mkv"))
+
+
+def test_blender_import_capture_on_a_cloud_folder(bpy, scene, addon, tmp_path):
+    intr = sensors.KINECT_V1
+    src = tmp_path / "clouds"
+    (src / "poses").mkdir(parents=True)
+    cap.write_intrinsics(src / "intrinsics.json", intr)
+    for i in range(2):
+        pts = _points(_frame_mm(i, 640, 480), intr)
+        _write_pcd(src / "poses" / f"frame_{i:04d}.pcd", pts, len(pts), 1, binary=True)
+    scene.depth_pose.capture_dir = str(src)
+    scene.depth_pose.import_stride = 8
+    assert bpy.ops.depth_pose.import_capture() == {'FINISHED'}
+    assert (tmp_path / "clouds_capture" / "poses" / "depth_0001.png").is_file()
