@@ -216,6 +216,59 @@ def test_unorganised_ply_clouds_with_intrinsics(tmp_path):
         assert np.abs(got - f.astype(int)).max() <= 1  # 1 mm: float32 and rounding
 
 
+def _write_ply(path: Path, pts: np.ndarray, text=False):
+    from plyfile import PlyData, PlyElement
+
+    v = np.empty(len(pts), dtype=[("x", "f4"), ("y", "f4"), ("z", "f4")])
+    v["x"], v["y"], v["z"] = pts.T
+    PlyData([PlyElement.describe(v, "vertex")], text=text).write(str(path))
+
+
+@pytest.mark.parametrize("intr", [sensors.KINECT_V1, sensors.AZURE_NFOV,
+                                  cap.Intrinsics(width=500, height=300, fx=400.0, fy=401.5,
+                                                 cx=251.3, cy=148.8)],
+                         ids=["kinect_v1", "azure_nfov", "odd_camera"])
+def test_unorganised_clouds_without_intrinsics_find_their_camera(tmp_path, intr):
+    """Points back-projected from a depth image sit on its pixel grid: the camera is
+    recovered (a preset where one agrees), and the frames read back to the millimetre."""
+    src = tmp_path / "clouds"
+    src.mkdir()
+    frames = [_frame_mm(i, intr.width, intr.height) for i in range(2)]
+    frames[0][:3] = 0
+    frames[0][:, :5] = 0   # a frame not reaching the borders
+    for i, f in enumerate(frames):
+        _write_ply(src / f"frame_{i:04d}.ply", _points(f, intr))
+    rep = import_source(src, tmp_path / "cap")
+    got = rep.intrinsics
+    assert got.fx == pytest.approx(intr.fx, abs=0.01) and got.fy == pytest.approx(intr.fy, abs=0.01)
+    preset = [n for n, p in sensors.SENSORS.items() if p == intr]
+    if preset:
+        assert got == intr and preset[0] in " ".join(rep.notes)
+    du, dv = int(round(got.cx - intr.cx)), int(round(got.cy - intr.cy))
+    for i, f in enumerate(frames):
+        img = _read_png(tmp_path / "cap" / "poses" / f"depth_{i:04d}.png").astype(int)
+        # the same pixels, shifted by the frame's offset where it is not a preset's
+        v, u = np.nonzero(f)
+        ok = (u + du >= 0) & (u + du < got.width) & (v + dv >= 0) & (v + dv < got.height)
+        assert ok.mean() > 0.99
+        assert np.abs(img[v[ok] + dv, u[ok] + du] - f[v[ok], u[ok]]).max() <= 1
+    assert (got.width, got.height) == (intr.width, intr.height) or not preset
+
+
+def test_a_scanned_cloud_goes_through_the_default_camera(tmp_path):
+    rng = np.random.default_rng(0)
+    src = tmp_path / "scan"
+    src.mkdir()
+    pts = np.column_stack((rng.uniform(-0.4, 0.4, 50000), rng.uniform(-0.9, 0.9, 50000),
+                           rng.uniform(2.3, 2.7, 50000)))
+    _write_ply(src / "frame_0000.ply", pts)
+    rep = import_source(src, tmp_path / "cap")
+    assert rep.intrinsics == cap.KINECT_V2.__class__(**cap.KINECT_V2.to_dict())
+    assert any("no pixel grid" in n for n in rep.notes)
+    d = _read_png(tmp_path / "cap" / "poses" / "depth_0000.png")
+    assert 2300 <= d[d > 0].min() and d.max() <= 2700
+
+
 def _write_pcd(path: Path, pts: np.ndarray, width: int, height: int, binary: bool):
     header = ("# .PCD v0.7\nVERSION 0.7\nFIELDS x y z\nSIZE 4 4 4\nTYPE F F F\nCOUNT 1 1 1\n"
               f"WIDTH {width}\nHEIGHT {height}\nVIEWPOINT 0 0 0 1 0 0 0\nPOINTS {len(pts)}\n"

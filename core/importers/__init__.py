@@ -75,7 +75,10 @@ def import_source(source: Path, out: Path, *, turntable: Path | None = None,
         if not (out / "intrinsics.json").is_file() and any(out.iterdir()):
             raise DepthPoseError(f"{out}: not a capture folder (no intrinsics.json); "
                                  "--overwrite only replaces an earlier import")
-    sources = [(name, open_source(path, sensor, depth_scale)) for name, path in plan]
+    sources = []
+    for name, path in plan:  # later cloud folders take the first one's camera
+        camera = sources[0][1].intrinsics if sources else None
+        sources.append((name, open_source(path, sensor, depth_scale, camera)))
     intr = sources[0][1].intrinsics
     for name, src in sources[1:]:
         if not _same_camera(src.intrinsics, intr):

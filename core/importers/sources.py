@@ -68,15 +68,20 @@ def detect(path: Path) -> str:
                          "of a TUM sequence, or one .mkv/.bag); see docs/formats.md")
 
 
-def open_source(path: Path, sensor: str | None = None,
-                depth_scale: float | None = None) -> Source:
+def open_source(path: Path, sensor: str | None = None, depth_scale: float | None = None,
+                camera: Intrinsics | None = None) -> Source:
+    """Open any source. ``camera``: intrinsics of another sequence of the same capture,
+    the virtual camera of clouds that carry none (so turntable/ and poses/ agree)."""
     path = Path(path)
     kind = detect(path)
     if path.is_dir() and kind in ("mkv", "bag"):
         path = next(p for p in path.iterdir() if p.suffix.lower() in (".mkv", ".bag"))
     reader = {"mkv": read_mkv, "bag": read_bag, "tum": read_tum, "clouds": read_clouds,
               "pngs": read_pngs}[kind]
-    src = reader(path, sensors.sensor(sensor) if sensor else None)
+    preset = sensors.sensor(sensor) if sensor else None
+    if kind == "clouds" and camera is not None and preset is None:
+        preset = camera
+    src = reader(path, preset)
     if depth_scale is not None:
         if not src.raw:
             raise DepthPoseError(f"{path}: --depth-scale applies to stored 16-bit depth; "
@@ -273,6 +278,75 @@ def project_points(pts: np.ndarray, intr: Intrinsics) -> tuple[np.ndarray, int]:
     return depth.reshape(intr.height, intr.width), int((~inside).sum())
 
 
+#: A cloud back-projected from a depth image has its x/z (y/z) on a grid of step 1/fx
+#: (1/fy): accepted as one when the distinct values sit within this share of a step of
+#: the grid (float32 coordinates put them within ~1e-4 of a step; a scanner's or a fused
+#: cloud's are spread uniformly, 0.29 of a step rms).
+GRID_RESIDUAL_STEPS = 0.02
+#: Presets are taken for the recovered grid when their focal lengths agree this closely
+#: and their principal points' fractional pixel too (px).
+PRESET_FOCAL_RTOL = 0.002
+PRESET_CENTRE_PX = 0.05
+
+
+def _axis_grid(t: np.ndarray):
+    """(focal px, fractional part of the principal point) of ratios t = (u - c) / f, or None."""
+    q = np.unique(np.round(t * 1e6)) / 1e6    # float32 noise (~1e-7) merges per column
+    if len(q) < 20:
+        return None
+    d = np.diff(q)
+    med = float(np.median(d[d > 5e-6])) if (d > 5e-6).any() else 0.0
+    near = d[(d > 0.7 * med) & (d < 1.3 * med)]   # neighbouring columns (not gaps, splits)
+    if not len(near):
+        return None
+    step, t0 = float(near.mean()), float(q[0])
+    for _ in range(2):                            # refine over the whole span
+        k = np.round((q - t0) / step)
+        A = np.column_stack((k, np.ones_like(k)))
+        (step, t0), *_ = np.linalg.lstsq(A, q, rcond=None)
+    if not step > 0 or np.sqrt(np.mean((q - A @ (step, t0)) ** 2)) > GRID_RESIDUAL_STEPS * step:
+        return None
+    f = 1.0 / step
+    return f, float((-t0 * f) % 1.0)
+
+
+def cloud_intrinsics(pts: np.ndarray, more=()) -> tuple[Intrinsics | None, str]:
+    """The depth camera an unorganised cloud was back-projected from, if it was one.
+
+    Recovers fx, fy and the principal point's sub-pixel part from the grid of x/z, y/z of
+    ``pts``; takes a sensor preset that agrees (its size and principal point), else the
+    frame covering ``pts`` and the clouds of ``more`` (an iterable of (N, 3) arrays, the
+    other frames). (None, why) for a cloud that is no depth image (a scan, a fusion).
+    """
+    ok = np.isfinite(pts).all(axis=1) & (pts[:, 2] > 0)
+    p = pts[ok]
+    if len(p) < 100:
+        return None, "fewer than 100 points"
+    gx, gy = _axis_grid(p[:, 0] / p[:, 2]), _axis_grid(p[:, 1] / p[:, 2])
+    if gx is None or gy is None:
+        return None, "its points lie on no pixel grid (not back-projected from one depth image)"
+    (fx, fx_frac), (fy, fy_frac) = gx, gy
+    for name, intr in sensors.SENSORS.items():
+        if abs(intr.fx / fx - 1) < PRESET_FOCAL_RTOL and abs(intr.fy / fy - 1) < PRESET_FOCAL_RTOL \
+                and _frac_close(intr.cx, fx_frac) and _frac_close(intr.cy, fy_frac):
+            return intr, f"the {name} preset, whose focal length {fx:.2f} px the grid has"
+    lo, hi = np.full(2, np.inf), np.full(2, -np.inf)
+    for q in (p, *more):
+        q = q[np.isfinite(q).all(axis=1) & (q[:, 2] > 0)]
+        if len(q):
+            uv = np.column_stack((q[:, 0] / q[:, 2] * fx + fx_frac, q[:, 1] / q[:, 2] * fy + fy_frac))
+            lo, hi = np.minimum(lo, uv.min(axis=0)), np.maximum(hi, uv.max(axis=0))
+    u0, v0 = np.floor(lo + 0.5)
+    w, h = (np.rint(hi - (u0, v0)) + 1).astype(int)
+    return Intrinsics(width=int(w), height=int(h), fx=fx, fy=fy, cx=fx_frac - u0, cy=fy_frac - v0), \
+        "the frame covering every cloud's points"
+
+
+def _frac_close(c: float, frac: float) -> bool:
+    d = abs((c % 1.0) - frac)
+    return min(d, 1 - d) < PRESET_CENTRE_PX
+
+
 def read_clouds(folder: Path, preset: Intrinsics | None) -> Source:
     files = sorted((p for p in folder.iterdir() if p.suffix.lower() in CLOUD_EXT),
                    key=_natural)
@@ -293,11 +367,24 @@ def read_clouds(folder: Path, preset: Intrinsics | None) -> Source:
         intr = _grid_intrinsics(first[0], first[1], files[0])
         notes.append(f"organised clouds: intrinsics from the grid ({intr.width}x{intr.height}, "
                      f"fx {intr.fx:.2f}, fy {intr.fy:.2f}, cx {intr.cx:.2f}, cy {intr.cy:.2f})")
+    elif virtual is not None:
+        intr = virtual
     else:
-        intr = virtual or KINECT_V2
-        if virtual is None:
-            notes.append("unorganised clouds without intrinsics.json or --sensor: projected "
-                         "through the Kinect v2 default camera")
+        def others():  # the other clouds, read once more for the frame's extent (no preset matched)
+            for f in files[1:]:
+                try:
+                    yield (_read_pcd if f.suffix.lower() == ".pcd" else _read_ply)(f)[0]
+                except DepthPoseError:
+                    continue
+        intr, why = cloud_intrinsics(first[0], others())
+        if intr is None:
+            intr = KINECT_V2
+            notes.append(f"unorganised clouds without intrinsics.json or --sensor ({why}): "
+                         "projected through the Kinect v2 default camera")
+        else:
+            notes.append(f"unorganised clouds: the camera they were back-projected from, "
+                         f"{intr.width}x{intr.height}, fx {intr.fx:.3f}, fy {intr.fy:.3f}, "
+                         f"cx {intr.cx:.3f}, cy {intr.cy:.3f} ({why})")
     intr = replace(intr, depth_scale=0.001)
 
     def frames():
