@@ -341,6 +341,12 @@ _KNOWN_SCALES = (("0.001 (millimetres: Kinect, Azure, RealSense)", 0.001),
 #: measurement: real depth spreads over many values (noise, perspective), and even a
 #: Kinect v1's quantised levels are each at most a few % of a frame at range.
 _SENTINEL_SHARE = 0.01
+#: ... and it stands alone: fewer than _SENTINEL_NEIGHBOURS times its count of readings
+#: lie within +-_SENTINEL_BAND (relative) of it. Real depth beyond the range still has
+#: neighbours: a Kinect v1's disparity levels at 6 m are 1.7 % apart, each holding a few %
+#: of the frame (the PCL five_people frame in tests/data: 5915, 6018, 6124 mm, ~10 % each).
+_SENTINEL_BAND = 0.1
+_SENTINEL_NEIGHBOURS = 0.1
 
 
 def _depth_stats(raw, intr) -> dict:
@@ -353,8 +359,13 @@ def _depth_stats(raw, intr) -> dict:
     m = vals.astype(np.float64) * intr.depth_scale
     codes, counts = np.unique(vals, return_counts=True)
     top = np.argsort(counts)[::-1][:3]
+    def alone(i):
+        c = float(codes[i])
+        band = (codes >= c * (1 - _SENTINEL_BAND)) & (codes <= c * (1 + _SENTINEL_BAND))
+        return counts[band].sum() - counts[i] < _SENTINEL_NEIGHBOURS * counts[i]
     sentinels = [int(codes[i]) for i in top if counts[i] > _SENTINEL_SHARE * vals.size
-                 and not intr.depth_min <= codes[i] * intr.depth_scale <= intr.depth_max]
+                 and not intr.depth_min <= codes[i] * intr.depth_scale <= intr.depth_max
+                 and alone(i)]
     keep = ~np.isin(vals, sentinels)
     lo, hi = _PLAUSIBLE_MEDIAN_M
     if sentinels and not (keep.any() and lo <= np.median(m[keep]) <= hi):
@@ -450,9 +461,27 @@ def _cmd_check(args) -> int:
                           f"give a plausible distance with depth_scale "
                           f"{' or '.join(fits) or 'none of the usual units'}; set depth_scale "
                           "in intrinsics.json (or 'import FOLDER --depth-scale S')")
-    for message in errors:
+    for message in _group_size_errors(errors):
         print(f"{PROG}: error: {message}", file=sys.stderr)
     return 1 if errors else 0
+
+
+def _group_size_errors(errors: list[str]) -> list[str]:
+    """Frames that only differ from the intrinsics in size: one line, with the count."""
+    import re
+
+    groups: dict[str, list[str]] = {}
+    out = []
+    for message in errors:
+        m = re.match(r"^(.*?): (frame is \d+x\d+ but .*)$", message)
+        if m is None:
+            out.append(message)
+        else:
+            groups.setdefault(m.group(2), []).append(m.group(1))
+    for reason, paths in groups.items():
+        more = f" (and {len(paths) - 1} more frames of that size)" if len(paths) > 1 else ""
+        out.append(f"{paths[0]}{more}: {reason}")
+    return out
 
 
 def _add_import_parser(sub) -> None:

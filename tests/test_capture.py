@@ -1,6 +1,7 @@
 """Capture folder reader and writer: round trips and every bad input's message."""
 import json
 import shutil
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -248,3 +249,21 @@ def test_open_capture_names_a_file_that_is_not_png(tmp_path):
     (root / "poses" / "depth_0001.png").write_bytes(b"\xff\xd8\xff\xe0JFIF" + b"\0" * 50)
     with pytest.raises(DepthPoseError, match=r"depth_0001\.png: not a PNG file \(a JPEG file"):
         cap.open_capture(root)
+
+
+def test_check_on_a_real_kinect_v1_frame_without_intrinsics(tmp_path, capsys):
+    """The PCL five_people frame (640x480): without intrinsics.json the error names the
+    presets of its size, once for all frames; with --sensor kinect_v1 it passes: its far
+    quantised levels (5.9-6.1 m, beyond the 5 m range, ~10 % of the pixels each) are
+    depth, not sentinels."""
+    src = Path(__file__).parent / "data" / "five_people" / "depth_mm.png"
+    (tmp_path / "cap" / "poses").mkdir(parents=True)
+    for i in range(3):
+        shutil.copy(src, tmp_path / "cap" / "poses" / f"depth_{i:04d}.png")
+    assert cli_main(["check", str(tmp_path / "cap")]) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "(and 2 more frames of that size)" in err[0]
+    assert "sensor presets of that size: kinect_v1" in err[0]
+    assert cli_main(["check", str(tmp_path / "cap"), "--sensor", "kinect_v1"]) == 0
+    out = capsys.readouterr().out
+    assert "median depth 2.57 m" in out and "82% of readings inside 0.5-5 m" in out
