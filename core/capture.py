@@ -228,7 +228,8 @@ def read_skeleton(path: Path) -> Skeleton:
     unknown = sorted(set(kinect) - set(sk.KINECT_V2_JOINTS))
     if unknown:
         raise DepthPoseError(f"{path}: unknown joint names {unknown}; use the Kinect v2 names "
-                             "of CAPTURE_FORMAT.md (SpineBase, SpineMid, ...)")
+                             "of docs/formats.md (SpineBase, SpineMid, ...), or convert Azure Kinect / "
+                             "OpenPose skeletons with 'import SOURCE --skeleton FILE'")
     joints = sk.joints_from_kinect(kinect)
     if not np.isfinite(joints).any():
         what = "all its joints are NaN or null" if dropped else "it lists no joints"
