@@ -428,14 +428,15 @@ def _cmd_check(args) -> int:
                                     "joints absent")
         seconds = time.perf_counter() - t0
         if frames:
-            readable = [n for n in valid if n >= 0] or [0]
+            readable = [n for n in valid if n >= 0]
+            span = f"{min(readable)}-{max(readable)} per frame" if readable else "none (no frame readable)"
             extra = ""
             if inside:
                 extra = (f", median depth {np.median(medians[-len(inside):]):.2f} m, "
                          f"{100 * np.mean(inside):.0f}% of readings inside "
                          f"{intr.depth_min:g}-{intr.depth_max:g} m")
             print(f"  {name}: {len(frames)} frames, {skeletons} skeletons, valid pixels "
-                  f"{min(readable)}-{max(readable)} per frame{extra} (read in {seconds:.2f} s)")
+                  f"{span}{extra} (read in {seconds:.2f} s)")
         else:
             print(f"  {name}: no frames")
         for w in warnings:
