@@ -365,7 +365,8 @@ def test_azure_body_tracking_json(tmp_path):
     frames = [_frame_mm(i, 640, 576) for i in range(2)]
     _write_mkv(tmp_path / "rec.mkv", frames)
     bodies = [_azure_body(rng) for _ in frames]
-    bt = {"k4abt_sdk_version": "1.1.2", "joint_names": list(isk.AZURE_JOINTS),
+    names = [n.replace("SPINE_NAVEL", "SPINE_NAVAL") for n in isk.AZURE_JOINTS]  # the samples' spelling
+    bt = {"k4abt_sdk_version": "1.1.2", "joint_names": names,
           "frames": [{"frame_id": 0, "num_bodies": 1, "timestamp_usec": 0,
                       "bodies": [{"body_id": 1, "joint_positions": bodies[0].tolist(),
                                   "joint_orientations": [[1, 0, 0, 0]] * 32}]},

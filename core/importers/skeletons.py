@@ -97,7 +97,8 @@ def read_azure_body_tracking(path: Path) -> list[dict[str, np.ndarray] | None]:
     """
     path = Path(path)
     data = _load(path)
-    names = [str(n).upper() for n in data.get("joint_names", ())]
+    # the SDK's samples (BodyTrackingHelpers) spell the navel joint SPINE_NAVAL
+    names = [str(n).upper().replace("SPINE_NAVAL", "SPINE_NAVEL") for n in data.get("joint_names", ())]
     missing = [n for n in AZURE_JOINTS[:27] if n not in names]
     if missing:
         raise DepthPoseError(f"{path}: joint_names lacks {', '.join(missing[:4])}; expected "
