@@ -597,3 +597,19 @@ def test_blender_import_capture_on_a_cloud_folder(bpy, scene, addon, tmp_path):
     scene.depth_pose.import_stride = 8
     assert bpy.ops.depth_pose.import_capture() == {'FINISHED'}
     assert (tmp_path / "clouds_capture" / "poses" / "depth_0001.png").is_file()
+
+
+def test_turntable_and_poses_from_two_sources(tmp_path, capsys):
+    _write_mkv(tmp_path / "turn.mkv", [_frame_mm(i, 640, 576) for i in range(4)])
+    code, out, err = _run(capsys, "import", MKV, "--turntable", tmp_path / "turn.mkv",
+                          "--out", tmp_path / "cap", "--quiet")
+    assert code == 0, err
+    assert "turntable/ 4 frames" in out and "poses/ 1 frames" in out
+    c = cap.open_capture(tmp_path / "cap")
+    assert len(c.turntable) == 4 and len(c.poses) == 1
+    # another camera for the turntable: refused, naming both
+    _write_mkv(tmp_path / "other.mkv", [_frame_mm(0, 320, 288)], mode="NFOV_2X2BINNED")
+    code, _, err = _run(capsys, "import", MKV, "--turntable", tmp_path / "other.mkv",
+                        "--out", tmp_path / "cap2")
+    assert code == 1 and "another camera" in err and "other.mkv" in err
+    assert not (tmp_path / "cap2").exists()
