@@ -8,8 +8,8 @@ frame (``lift_keypoints``). Both return {Kinect v2 name: (3,) metres, OpenCV cam
 """
 from __future__ import annotations
 
-import json
 import re
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -177,11 +177,9 @@ def lift_keypoints(keypoints: np.ndarray, depth_m: np.ndarray,
     win = np.where(win > 0, win, np.nan)
     near = np.nanmin(np.where(np.isnan(win), np.inf, win), axis=1)
     fg = np.where(win <= near[:, None] + LIFT_FOREGROUND_BAND_M, win, np.nan)
-    with np.errstate(all="ignore"):
-        import warnings
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", RuntimeWarning)
-            z = np.nanmedian(fg, axis=1)
+    with warnings.catch_warnings():  # all-NaN rows (no reading near the keypoint) give NaN
+        warnings.simplefilter("ignore", RuntimeWarning)
+        z = np.nanmedian(fg, axis=1)
     ok &= np.isfinite(z)
     pts[ok] = np.column_stack(((kp[ok, 0] - intrinsics.cx) * z[ok] / intrinsics.fx,
                                (kp[ok, 1] - intrinsics.cy) * z[ok] / intrinsics.fy, z[ok]))
@@ -207,4 +205,4 @@ def _natural(p: Path):
 
 
 __all__ = ["AZURE_JOINTS", "AZURE_TO_KINECT", "BODY_25", "OPENPOSE_TO_KINECT", "detect_kind",
-           "read_azure_body_tracking", "read_openpose", "lift_keypoints", "json"]
+           "read_azure_body_tracking", "read_openpose", "lift_keypoints"]
