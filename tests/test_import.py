@@ -203,6 +203,7 @@ def test_unorganised_ply_clouds_with_intrinsics(tmp_path):
     (src / "poses").mkdir(parents=True)
     cap.write_intrinsics(src / "intrinsics.json", intr)
     frames = [_frame_mm(i, 640, 480) for i in range(2)]
+    frames[1][frames[1] == 3000] = 0  # the ASCII one: the block only (ASCII PLY is slow)
     for i, f in enumerate(frames):
         p = _points(f, intr)
         v = np.empty(len(p), dtype=[("x", "f4"), ("y", "f4"), ("z", "f4")])
