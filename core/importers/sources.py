@@ -336,10 +336,15 @@ def cloud_intrinsics(pts: np.ndarray, more=()) -> tuple[Intrinsics | None, str]:
         if len(q):
             uv = np.column_stack((q[:, 0] / q[:, 2] * fx + fx_frac, q[:, 1] / q[:, 2] * fy + fy_frac))
             lo, hi = np.minimum(lo, uv.min(axis=0)), np.maximum(hi, uv.max(axis=0))
+    # centred on the principal point, as a real camera's image (the clouds may cover only
+    # part of it, e.g. a cleaned person)
+    frac = np.array([fx_frac, fy_frac])
+    half = np.maximum(frac - lo, hi - frac)
+    lo, hi = frac - half, frac + half
     u0, v0 = np.floor(lo + 0.5)
     w, h = (np.rint(hi - (u0, v0)) + 1).astype(int)
     return Intrinsics(width=int(w), height=int(h), fx=fx, fy=fy, cx=fx_frac - u0, cy=fy_frac - v0), \
-        "the frame covering every cloud's points"
+        "the frame centred on the principal point covering every cloud's points"
 
 
 def _frac_close(c: float, frac: float) -> bool:
