@@ -614,3 +614,17 @@ def test_turntable_and_poses_from_two_sources(tmp_path, capsys):
                         "--out", tmp_path / "cap2")
     assert code == 1 and "another camera" in err and "other.mkv" in err
     assert not (tmp_path / "cap2").exists()
+
+
+def test_truncated_recordings_say_so(tmp_path, capsys):
+    _write_mkv(tmp_path / "a.mkv", [_frame_mm(i, 640, 576) for i in range(5)])
+    data = (tmp_path / "a.mkv").read_bytes()
+    (tmp_path / "cut.mkv").write_bytes(data[: int(len(data) * 0.6)])
+    code, out, err = _run(capsys, "import", tmp_path / "cut.mkv", "--out", tmp_path / "cap", "--quiet")
+    assert code == 0, err  # the frames before the cut are kept ...
+    skipped = [l for l in out.splitlines() if l.startswith("depth_pose: skipped:")]
+    assert len(skipped) == 1 and "cut.mkv" in skipped[0] and "truncated" in skipped[0]  # ... and it says so
+    assert 1 <= len(list((tmp_path / "cap" / "poses").glob("depth_*.png"))) < 5
+    (tmp_path / "cut.bag").write_bytes(BAG.read_bytes()[: 700_000])
+    code, _, err = _run(capsys, "import", tmp_path / "cut.bag", "--out", tmp_path / "cap2")
+    assert code == 1 and len(err.strip().splitlines()) == 1 and "rosbag reindex" in err

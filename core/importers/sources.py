@@ -505,14 +505,20 @@ def read_mkv(path: Path, preset: Intrinsics | None) -> Source:
     if rate:
         intr = replace(intr, fps=float(rate))
 
+    duration_s = container.duration / 1e6 if container.duration else None
+    period_s = 1.0 / float(rate) if rate else 0.0
+
     def frames():
         n = 0
+        last_s = None
         try:
             for packet in container.demux(stream):
                 if packet.size == 0:
                     continue
                 label = f"depth frame {n} (pts {packet.pts})"
                 n += 1
+                if packet.pts is not None and packet.time_base is not None:
+                    last_s = float(packet.pts * packet.time_base)
                 data = bytes(packet)
                 if len(data) != w * h * 2:
                     yield label, DepthPoseError(f"{path}: {label}: {len(data)} bytes, expected "
@@ -524,6 +530,12 @@ def read_mkv(path: Path, preset: Intrinsics | None) -> Source:
                                                      f"{n} ({exc}); the file is truncated")
         finally:
             container.close()
+        # a recording cut short (copy interrupted): its header's duration outlasts the frames
+        # (a whole one lasts one frame period past its last frame's start; 1.5 allows jitter)
+        if duration_s and period_s and last_s is not None and last_s + 1.5 * period_s < duration_s:
+            yield f"end of {path.name}", DepthPoseError(
+                f"{path}: the depth frames end at {last_s:.2f} s but the recording says "
+                f"{duration_s:.2f} s: the file is truncated; frames after {n} are missing")
     return Source(path, "mkv", intr, frames(), notes=notes)
 
 
@@ -557,8 +569,9 @@ def _read_bag_rosbags(path: Path, preset: Intrinsics | None) -> Source:
         reader = Reader(path)
         reader.open()
     except (ReaderError, OSError, ValueError) as exc:
-        raise DepthPoseError(f"{path}: not a readable ROS bag ({exc}); re-record it or export "
-                             "it from the RealSense Viewer") from None
+        raise DepthPoseError(f"{path}: not a readable ROS bag ({exc}); a recording cut short "
+                             "lacks its index ('rosbag reindex' can repair it), else re-record "
+                             "it") from None
     image = [c for c in reader.connections if _RS_DEPTH_IMAGE.match(c.topic)]
     if not image:
         reader.close()
