@@ -363,18 +363,25 @@ def _azure_body(rng):
 
 def test_azure_body_tracking_json(tmp_path):
     rng = np.random.default_rng(0)
-    frames = [_frame_mm(i, 640, 576) for i in range(2)]
+    frames = [_frame_mm(i, 640, 576) for i in range(3)]
     _write_mkv(tmp_path / "rec.mkv", frames)
-    bodies = [_azure_body(rng) for _ in frames]
+    bodies = [_azure_body(rng) for _ in frames[:2]]
     names = [n.replace("SPINE_NAVEL", "SPINE_NAVAL") for n in isk.AZURE_JOINTS]  # the samples' spelling
     bt = {"k4abt_sdk_version": "1.1.2", "joint_names": names,
           "frames": [{"frame_id": 0, "num_bodies": 1, "timestamp_usec": 0,
                       "bodies": [{"body_id": 1, "joint_positions": bodies[0].tolist(),
                                   "joint_orientations": [[1, 0, 0, 0]] * 32}]},
-                     {"frame_id": 1, "num_bodies": 0, "timestamp_usec": 33333, "bodies": []}]}
+                     {"frame_id": 1, "num_bodies": 1, "timestamp_usec": 33333,  # a passer-by only
+                      "bodies": [{"body_id": 7, "joint_positions": (bodies[1] + 800).tolist()}]},
+                     {"frame_id": 2, "num_bodies": 2, "timestamp_usec": 66666,
+                      "bodies": [{"body_id": 7, "joint_positions": (bodies[1] + 800).tolist()},
+                                 {"body_id": 1, "joint_positions": bodies[1].tolist()}]}]}
     (tmp_path / "bt.json").write_text(json.dumps(bt))
     rep = import_source(tmp_path / "rec.mkv", tmp_path / "cap", skeleton=tmp_path / "bt.json")
-    assert rep.skeletons == {"poses": 1}
+    assert rep.skeletons == {"poses": 2}
+    assert not (tmp_path / "cap" / "poses" / "skeleton_0001.json").exists()  # not the passer-by
+    s2 = cap.read_skeleton(tmp_path / "cap" / "poses" / "skeleton_0002.json")
+    assert np.allclose(s2.kinect_joints["SpineBase"], bodies[1][0] / 1000)  # the subject, body 1
     s = cap.read_skeleton(tmp_path / "cap" / "poses" / "skeleton_0000.json")
     a = {n: bodies[0][i] / 1000 for i, n in enumerate(isk.AZURE_JOINTS)}
     j = {n: s.joints[sk.JOINT_INDEX[n]] for n in sk.JOINT_NAMES}
@@ -383,7 +390,6 @@ def test_azure_body_tracking_json(tmp_path):
     assert np.allclose(j["HipCenter"], a["PELVIS"], atol=1e-6)
     assert np.allclose(j["KneeLeft"], a["KNEE_LEFT"], atol=1e-6)  # subject's left stays left
     assert s.valid.all()
-    assert not (tmp_path / "cap" / "poses" / "skeleton_0001.json").exists()  # no body
 
 
 def test_openpose_keypoints_lifted_with_depth(tmp_path):

@@ -91,9 +91,10 @@ def detect_kind(path: Path) -> str:
 
 
 def read_azure_body_tracking(path: Path) -> list[dict[str, np.ndarray] | None]:
-    """Per frame (in file order) the first body's joints as Kinect v2 names, metres.
+    """Per frame (in file order) the subject's joints as Kinect v2 names, metres.
 
-    None for a frame without a body. Joint names come from the file's ``joint_names``.
+    The subject is the body id tracked in most frames; None for a frame without it.
+    Joint names come from the file's ``joint_names``.
     """
     path = Path(path)
     data = _load(path)
@@ -104,14 +105,21 @@ def read_azure_body_tracking(path: Path) -> list[dict[str, np.ndarray] | None]:
         raise DepthPoseError(f"{path}: joint_names lacks {', '.join(missing[:4])}; expected "
                              "the Azure Kinect Body Tracking joint names (PELVIS, ...)")
     index = {n: i for i, n in enumerate(names)}
+    frames = data.get("frames")
+    if not isinstance(frames, list):
+        raise DepthPoseError(f"{path}: 'frames' is not a list of frames")
+    # the subject: the body id tracked in most frames (a passer-by is seen in fewer)
+    ids = [b.get("body_id") for f in frames for b in (f.get("bodies") or []) if isinstance(b, dict)]
+    subject = max(set(ids), key=ids.count) if ids else None
     out = []
-    for frame in data["frames"]:
-        bodies = frame.get("bodies") or []
-        if not bodies:
+    for frame in frames:
+        bodies = [b for b in (frame.get("bodies") or []) if isinstance(b, dict)]
+        body = next((b for b in bodies if b.get("body_id") == subject), None)
+        if body is None:
             out.append(None)
             continue
         try:
-            pos = np.asarray(bodies[0]["joint_positions"], dtype=np.float64) * 0.001
+            pos = np.asarray(body["joint_positions"], dtype=np.float64) * 0.001
             if pos.shape != (len(names), 3):
                 raise ValueError(pos.shape)
         except (KeyError, TypeError, ValueError):
