@@ -30,6 +30,7 @@ from typing import ClassVar
 
 import numpy as np
 
+from . import sensors as _presets
 from .capture import KINECT_V2, Intrinsics
 
 #: Label values of the truth label images. "person" is a second person (not the subject).
@@ -133,18 +134,10 @@ class StructuredLightNoise:
         return {"kind": self.kind, **self.__dict__}
 
 
-#: Kinect v1 at 640x480: fx = fy = 525, cx 319.5, cy 239.5 (the nominal values of
-#: OpenNI / ROS openni_camera and the TUM RGB-D benchmark's default). Range 0.5-5 m:
-#: OpenNI returns readings from 0.5 m to ~10 m, but beyond 5 m the s.d. passes 5 cm.
-KINECT_V1 = Intrinsics(width=640, height=480, fx=525.0, fy=525.0, cx=319.5, cy=239.5,
-                       depth_scale=0.001, depth_min=0.5, depth_max=5.0, fps=30.0)
-#: Azure Kinect NFOV unbinned 640x576: fx 504.6, fy 504.7, cx 333.3, cy 305.3 from one
-#: device's factory calibration (the pyk4a test recording's calibration.json, depth
-#: camera: normalised 0.4928, 0.4929, 0.5130, 0.5169 of its 1024 px sensor, minus the
-#: NFOV crop offset 192, 224 px); its lens distortion is not modelled. Range
-#: 0.5-3.86 m (Microsoft's Azure Kinect hardware specification, NFOV unbinned).
-AZURE_NFOV = Intrinsics(width=640, height=576, fx=504.6, fy=504.7, cx=333.3, cy=305.3,
-                        depth_scale=0.001, depth_min=0.5, depth_max=3.86, fps=30.0)
+#: Intrinsics of the synthetic sensors: core.sensors, the one table of presets
+#: (each number's source is given there).
+KINECT_V1 = _presets.sensor("kinect_v1")
+AZURE_NFOV = _presets.sensor("azure_nfov")
 
 
 @dataclass(frozen=True)
