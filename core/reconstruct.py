@@ -747,21 +747,46 @@ def close_surface(points: np.ndarray, normals: np.ndarray, floor: np.ndarray | N
     return repair_closed(v, np.asarray(mesh.triangles).astype(np.int32))
 
 
+#: Rounds of hole filling in repair_closed: the first fills the holes as they are; each
+#: later round first drops the faces around what is left open or pinched (two fans
+#: meeting at one vertex, as decimation can leave; a small hole whose only fill reuses
+#: an edge the mesh already has), so the fill triangulates a wider hole another way.
+REPAIR_ROUNDS = 3
+
+
 def repair_closed(vertices: np.ndarray, faces: np.ndarray):
     """Close what Poisson left open (where the surface ran into its bounding box, e.g.
     above a head cut off by the image border): triangulate boundary loops, drop
-    non-manifold edges, keep the largest component. A closed mesh passes unchanged."""
-    if mesh_checks(vertices, faces)["watertight"]:
-        return vertices, faces
+    non-manifold edges and pinched vertices, keep the largest component; up to
+    REPAIR_ROUNDS rounds. A closed mesh passes unchanged."""
+    v, f = vertices, faces
+    for k in range(REPAIR_ROUNDS):
+        if mesh_checks(v, f)["watertight"]:
+            break
+        v, f = _fill_round(v, f, widen=k > 0)
+    return v, f
+
+
+def _fill_round(vertices: np.ndarray, faces: np.ndarray, widen: bool = False):
+    """One round of repair_closed: holes filled; with ``widen``, the faces touching a
+    pinched vertex or an open edge are dropped first."""
     import open3d as o3d
+    f = np.asarray(faces, dtype=np.int64)
+    if widen:
+        e = np.sort(np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]]), axis=1)
+        edges, count = np.unique(e, axis=0, return_counts=True)
+        bad = _fan_counts(f, len(vertices)) > 1
+        bad[edges[count != 2].ravel()] = True
+        f = f[~bad[f].any(axis=1)]
     t = o3d.t.geometry.TriangleMesh()
     t.vertex.positions = o3d.core.Tensor(np.asarray(vertices, dtype=np.float64))
-    t.triangle.indices = o3d.core.Tensor(np.asarray(faces, dtype=np.int64))
+    t.triangle.indices = o3d.core.Tensor(f)
     mesh = t.fill_holes().to_legacy()
     mesh.remove_duplicated_vertices()
     mesh.remove_degenerate_triangles()
     mesh.remove_duplicated_triangles()
     mesh.remove_non_manifold_edges()
+    mesh.remove_unreferenced_vertices()
     mesh = _largest_component(mesh)
     mesh.orient_triangles()                       # the filled loops come either way round
     v = np.asarray(mesh.vertices).copy()
@@ -824,13 +849,20 @@ def mesh_checks(vertices: np.ndarray, faces: np.ndarray) -> dict:
 
 def _vertex_manifold(f: np.ndarray, nv: int) -> bool:
     """Closed mesh: each vertex's link (opposite edges) is one cycle: #link components == 1."""
+    used = np.unique(f)
+    return bool(np.all(_fan_counts(f, nv)[used] == 1))
+
+
+def _fan_counts(f: np.ndarray, nv: int) -> np.ndarray:
+    """(nv,) the number of separate fans of faces around each vertex (the components of
+    its link graph): 1 on a manifold, 2 or more at a pinch, 0 if unused."""
     from scipy.sparse import coo_matrix
     from scipy.sparse.csgraph import connected_components
+    f = np.asarray(f, dtype=np.int64)
     # for each (vertex, face) the opposite edge (a, b); link graph nodes are (vertex, other)
     v = f.ravel()
     a = np.roll(f, -1, axis=1).ravel()
     b = np.roll(f, -2, axis=1).ravel()
-    # node id for (v, a) pairs: map to unique ids
     pairs = np.concatenate([v * nv + a, v * nv + b])
     uniq, inv = np.unique(pairs, return_inverse=True)
     m = len(v)
@@ -840,8 +872,7 @@ def _vertex_manifold(f: np.ndarray, nv: int) -> bool:
     per_vertex = np.zeros(nv, np.int64)
     comps = np.unique(np.stack([owner, lab], 1), axis=0)
     np.add.at(per_vertex, comps[:, 0], 1)
-    used = np.unique(f)
-    return bool(np.all(per_vertex[used] == 1))
+    return per_vertex
 
 
 # ----------------------------------------------------------------------------------

@@ -226,3 +226,30 @@ def _empty_room(truth, intrinsics) -> np.ndarray:
     z = np.where(np.isfinite(z) & (z < intrinsics.depth_max), z, 0)
     rng = np.random.default_rng(0)
     return np.where(z > 0, z + rng.normal(size=z.shape) * (0.0006 + 0.00025 * z * z), 0)
+
+
+def test_repair_closes_a_pinched_surface():
+    """Two closed spheres welded at one vertex (a pinch, as decimation can leave) come out
+    as one closed, manifold surface. (The case that made the widening rounds necessary,
+    a 4-edge hole whose only fill reused an existing edge, came from a reconstruction of
+    a library body in the living room: bench/bench_library.py reports watertightness.)"""
+    import open3d as o3d
+
+    from depth_pose.core.reconstruct import mesh_checks, repair_closed
+
+    s = o3d.geometry.TriangleMesh.create_sphere(radius=0.1, resolution=12)
+    v1, f1 = np.asarray(s.vertices), np.asarray(s.triangles)
+    top = int(np.argmax(v1[:, 2]))
+    v2 = v1.copy()
+    v2[:, 2] *= -1                                     # mirrored: its bottom is the pole
+    v2 += v1[top] - v2[top]                            # the two poles coincide
+    f2 = f1[:, ::-1] + len(v1)                         # mirroring flips the winding
+    f2 = np.where(f2 == top + len(v1), top, f2)        # weld the poles: a pinch
+    v = np.vstack([v1, v2])
+    f = np.vstack([f1, f2])
+    assert not mesh_checks(v, f)["watertight"]
+    rv, rf = repair_closed(v, f)
+    checks = mesh_checks(rv, rf)
+    assert checks["watertight"] and checks["components"] == 1, checks
+    # a large part of one sphere survives (the largest component is kept)
+    assert len(rf) > 0.8 * len(f1)
