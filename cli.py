@@ -59,7 +59,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def add_fit_arguments(parser: argparse.ArgumentParser) -> None:
     """Arguments of ``fit`` (shared by python -m depth_pose and blender -c depth_pose)."""
-    parser.add_argument("capture", type=Path, help="capture folder (CAPTURE_FORMAT.md)")
+    parser.add_argument("capture", type=Path, help="capture folder (docs/formats.md)")
     parser.add_argument("--out", type=Path, required=True, help="results folder to write")
     parser.add_argument("--overwrite", action="store_true",
                         help="replace the results of an earlier run in --out")
@@ -102,7 +102,7 @@ def _add_fit_parser(sub) -> None:
     fit = sub.add_parser("fit", help="reconstruct, rig and fit every pose frame of a capture",
                          description="Run every stage end to end (reconstruct the body from "
                                      "turntable/, build the rig, fit each poses/ frame) and "
-                                     "write the results folder of CAPTURE_FORMAT.md.")
+                                     "write the results folder of docs/formats.md.")
     add_fit_arguments(fit)
     fit.set_defaults(run=_cmd_fit)
 
@@ -172,7 +172,7 @@ def _add_reconstruct_parser(sub) -> None:
                                      "OUT/model.ply (camera space of turntable frame 0) and "
                                      "OUT/reconstruction.json (frames used and rejected, "
                                      "watertightness, counts, seconds).")
-    rec.add_argument("capture", type=Path, help="capture folder (CAPTURE_FORMAT.md)")
+    rec.add_argument("capture", type=Path, help="capture folder (docs/formats.md)")
     rec.add_argument("--out", type=Path, required=True, help="folder to write model.ply into")
     rec.add_argument("--overwrite", action="store_true", help="replace an existing model.ply")
     rec.add_argument("--max-frames", type=int, default=90, metavar="N",
@@ -229,7 +229,7 @@ def _cmd_reconstruct(args) -> int:
 
 
 def _add_rig_parser(sub) -> None:
-    """The ``rig`` sub-command: a personal rig from any body mesh (CAPTURE_FORMAT.md)."""
+    """The ``rig`` sub-command: a personal rig from any body mesh (docs/formats.md, "Rig folder")."""
     rig = sub.add_parser("rig", help="build a personal rig from a body mesh",
                          description="Embed the 18-joint skeleton in a body mesh in a standing "
                                      "A- or T-pose (a PLY or OBJ from this project, "
