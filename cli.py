@@ -63,6 +63,9 @@ def add_fit_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", type=Path, required=True, help="results folder to write")
     parser.add_argument("--overwrite", action="store_true",
                         help="replace the results of an earlier run in --out")
+    parser.add_argument("--resume", action="store_true",
+                        help="continue an interrupted run in --out: keep its rig and the frames "
+                             "it fitted, fit the rest (same options as the first run)")
     parser.add_argument("--rig", type=Path, default=None, metavar="DIR",
                         help="fit with this rig (a folder from 'rig MESH --out DIR' or an "
                              "earlier fit's results folder) instead of reconstructing one from "
@@ -122,9 +125,12 @@ def _progress_printer(quiet: bool):
 def _cmd_fit(args) -> int:
     from .core.pipeline import run_pipeline
 
+    if args.resume and args.overwrite:
+        raise SystemExit(f"{PROG} fit: --resume keeps what --out holds, --overwrite replaces "
+                         "it: give one of them")
     report = run_pipeline(args.capture, args.out, pipeline_settings(args),
                           overwrite=args.overwrite, progress=_progress_printer(args.quiet),
-                          rig_dir=args.rig)
+                          rig_dir=args.rig, resume=args.resume)
     for message in report.messages:
         print(f"{PROG}: note: {message}")
     print(f"{PROG}: fitted {report.fitted} of {report.frames} frames, mean RMSE "

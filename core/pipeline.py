@@ -8,6 +8,7 @@ stops cleanly when that returns True (cancel).
 """
 from __future__ import annotations
 
+import json
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -20,7 +21,7 @@ from .capture import Capture, FrameFiles, open_capture
 from .errors import DepthPoseError
 from .fit import FitModel, FitSettings, FrameFit, fit_frame
 from .initial import choose_start
-from .results import FrameResult, ResultsFolder
+from .results import FitState, FrameResult, ResultsFolder
 
 Progress = Callable[[float, str], bool]
 
@@ -68,15 +69,20 @@ def _stage(progress: Progress | None, start: float, end: float):
 
 def run_pipeline(capture_dir: Path, out_dir: Path, settings: PipelineSettings = PipelineSettings(),
                  overwrite: bool = False, progress: Progress | None = None,
-                 rig_dir: Path | None = None) -> PipelineReport:
+                 rig_dir: Path | None = None, resume: bool = False) -> PipelineReport:
     """Reconstruct, rig and fit every pose frame of a capture; write OUT (CAPTURE_FORMAT.md).
 
     rig_dir: a rig folder (``rig MESH --out DIR``) or an earlier fit's results folder to
     fit with, instead of reconstructing and rigging the turntable (then not needed).
+    resume: continue OUT, an interrupted run's results folder: its rig and the frames it
+    fitted are kept, the rest are fitted as a run straight through would (a folder with
+    no run in it is started afresh).
     """
     t0 = time.perf_counter()
-    capture = open_capture(capture_dir, require_turntable=rig_dir is None)
     messages: list[str] = []
+    if resume and _has_started_run(out_dir):
+        return _resume(capture_dir, out_dir, settings, progress, messages, t0)
+    capture = open_capture(capture_dir, require_turntable=rig_dir is None)
     if rig_dir is not None:
         if Path(rig_dir).resolve() == Path(out_dir).resolve():
             raise DepthPoseError(f"{out_dir}: is the rig folder itself; choose another --out "
@@ -100,16 +106,71 @@ def run_pipeline(capture_dir: Path, out_dir: Path, settings: PipelineSettings = 
         fit_start = 0.5
     write_model(results, rig, source=str(Path(rig_dir).resolve()) if rig_dir is not None
                 else str(Path(capture_dir).resolve()))
+    state = FitState(results.root, run_settings(settings, capture_dir))
+    state.write()
 
     background = pose_background(capture, messages)
     fits = fit_sequence(capture, rig, background, settings, results,
-                        progress=_stage(progress, fit_start, 1.0))
+                        progress=_stage(progress, fit_start, 1.0), state=state)
+    return _report(capture, rig, fits, background, messages, t0)
+
+
+def _report(capture, rig, fits, background, messages, t0) -> "PipelineReport":
     fitted = [f for f in fits if f is not None]
     rmse = float(np.mean([f.rmse for f in fitted])) if fitted else float("nan")
     return PipelineReport(frames=len(capture.poses), fitted=len(fitted),
                           failed=len(capture.poses) - len(fitted), mean_rmse=rmse,
                           seconds=time.perf_counter() - t0, messages=tuple(messages),
                           rig=rig, fits=tuple(fits), floor_plane=background.floor_plane)
+
+
+def run_settings(settings: PipelineSettings, capture_dir: Path) -> dict:
+    """What a run's results depend on, as JSON: ``--resume`` refuses other settings."""
+    from dataclasses import asdict
+
+    out = {"capture": str(Path(capture_dir).resolve()), "fit": asdict(settings.fit),
+           "weights": settings.weights, "max_influences": settings.max_influences,
+           "smooth": settings.smooth}
+    return json.loads(json.dumps(out, default=str))
+
+
+def _has_started_run(out_dir: Path) -> bool:
+    from .results import FIT_STATE_JSON, RESULTS_JSON
+
+    return (Path(out_dir) / RESULTS_JSON).is_file() or (Path(out_dir) / FIT_STATE_JSON).is_file()
+
+
+def _resume(capture_dir, out_dir, settings, progress, messages, t0) -> "PipelineReport":
+    """Continue an interrupted run in OUT (see run_pipeline)."""
+    from .results import FIT_STATE_JSON, MODEL_PLY, RESULTS_JSON, RIG_JSON, WEIGHTS_NPZ
+    from .rigfolder import read_rig_folder
+
+    out_dir = Path(out_dir)
+    missing = [n for n in (RESULTS_JSON, MODEL_PLY, RIG_JSON, WEIGHTS_NPZ, FIT_STATE_JSON)
+               if not (out_dir / n).is_file()]
+    if missing:
+        raise DepthPoseError(f"{out_dir}: cannot resume: {', '.join(missing)} missing (the run "
+                             "stopped before its first frame, or was made by an older "
+                             "version); run again with --overwrite")
+    state = FitState.read(out_dir)
+    wanted = run_settings(settings, capture_dir)
+    changed = sorted(k for k in set(wanted) | set(state.settings)
+                     if wanted.get(k) != state.settings.get(k))
+    if changed:
+        raise DepthPoseError(f"{out_dir / FIT_STATE_JSON}: the run was made with other "
+                             f"settings ({', '.join(changed)} differ); resume with the same "
+                             "options, or start again with --overwrite")
+    capture = open_capture(capture_dir, require_turntable=False)
+    rig = read_rig_folder(out_dir, weights=settings.weights).rig   # the run's own, as it is
+    results = ResultsFolder.reopen(out_dir)
+    done = {f.frame: f for f in results.results.frames
+            if f.error is None and f.joints is not None and f.frame in state.poses}
+    messages.append(f"resumed {out_dir}: {len(done)} of {len(capture.poses)} frames were "
+                    "fitted already")
+    background = pose_background(capture, messages)
+    fits = fit_sequence(capture, rig, background, settings, results,
+                        progress=progress, state=state, done=done)
+    return _report(capture, rig, fits, background, messages, t0)
 
 
 def load_rig(rig_dir: Path, settings: PipelineSettings = PipelineSettings(),
@@ -180,12 +241,16 @@ def _standard_pose_skeleton(capture: Capture, messages: list[str]) -> np.ndarray
 
 
 def fit_sequence(capture: Capture, rig, background, settings: PipelineSettings,
-                 results: ResultsFolder | None = None, progress: Progress | None = None
+                 results: ResultsFolder | None = None, progress: Progress | None = None,
+                 state: "FitState | None" = None, done: dict | None = None
                  ) -> list[FrameFit | None]:
     """Fit every pose frame in order, warm-starting from the previous fit.
 
-    Each frame's entry is written as soon as it is done; a frame that fails keeps an
-    entry with ``error`` and the run goes on. With ``settings.smooth`` > 0 the fitted
+    Each frame's entry is written as soon as it is done (its pose first into ``state``,
+    OUT/fit_state.json, then its results.json entry); a frame that fails keeps an entry
+    with ``error`` and the run goes on. ``done``: frame number -> FrameResult of frames
+    an interrupted run fitted (``state`` holds their poses): they are kept as they are
+    and warm-start the next frame as they did. With ``settings.smooth`` > 0 the fitted
     poses are then filtered over time (core.temporal) and their entries rewritten.
     Returns one FrameFit (or None) per frame.
     """
@@ -203,6 +268,13 @@ def fit_sequence(capture: Capture, rig, background, settings: PipelineSettings,
             raise Cancelled(f"cancelled after {k} of {n} frames")
         t0 = time.perf_counter()
         depth_rel = capture.relative(frame.depth)
+        if done and frame.index in done and settings.smooth <= 0:
+            previous = _stored_fit(done[frame.index], state.poses[frame.index])
+            fits.append(previous)
+            if results is not None and settings.write_completed and not \
+                    (results.root / "completed" / f"frame_{frame.index:04d}.ply").is_file():
+                results.write_completed(frame.index, completed_body(rig, previous), rig.faces)
+            continue
         try:
             depth = capture.depth(frame)
             tracker_joints, tracker_note = _frame_tracker(capture, frame)
@@ -225,6 +297,8 @@ def fit_sequence(capture: Capture, rig, background, settings: PipelineSettings,
                                depth=depth, sigma_start=start.sigma_start)
         except DepthPoseError as exc:
             fits.append(None)
+            if state is not None:
+                state.add(frame.index, None)
             if results is not None:
                 results.add_frame(FrameResult(frame=frame.index, depth=depth_rel, error=str(exc),
                                               seconds=time.perf_counter() - t0))
@@ -246,6 +320,8 @@ def fit_sequence(capture: Capture, rig, background, settings: PipelineSettings,
             init_joints=result.init_joints, rmse_init_m=result.rmse_init, rmse_m=result.rmse,
             iterations=result.iterations, converged=result.converged, seconds=seconds,
             notes=tuple(notes))
+        if state is not None:
+            state.add(frame.index, result.pose)
         if results is not None:
             results.add_frame(records[k])
             if settings.write_completed:
@@ -294,6 +370,15 @@ def _smooth_sequence(model, capture, fits, frame_data, records, settings, result
                     results.write_completed(records[k].frame, completed_body(model.rig, out[k]),
                                             model.rig.faces)
     return out
+
+
+def _stored_fit(entry: FrameResult, pose: sk.Pose) -> FrameFit:
+    """A frame an interrupted run fitted, as a FrameFit (its energies are the two that
+    results.json keeps: at the start and at the end)."""
+    return FrameFit(pose=pose, joints=entry.joints, init_pose=pose, init_joints=entry.init_joints,
+                    energies=(float(entry.rmse_init_m) ** 2, float(entry.rmse_m) ** 2),
+                    iterations=int(entry.iterations or 0), converged=bool(entry.converged),
+                    seconds=float(entry.seconds or 0.0), notes=entry.notes)
 
 
 def completed_body(rig, result: FrameFit) -> np.ndarray:

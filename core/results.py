@@ -27,7 +27,10 @@ COMPLETED_DIR = "completed"
 SCENE_BLEND = "scene.blend"
 RIG_JSON = "rig.json"              # the rig folder's files (core/rigfolder.py): a results
 WEIGHTS_NPZ = "weights.npz"        # folder is a rig folder too
-_OUTPUTS = (RESULTS_JSON, MODEL_PLY, COMPLETED_DIR, SCENE_BLEND, RIG_JSON, WEIGHTS_NPZ)
+FIT_STATE_JSON = "fit_state.json"  # what `fit --resume` needs beyond results.json
+_OUTPUTS = (RESULTS_JSON, MODEL_PLY, COMPLETED_DIR, SCENE_BLEND, RIG_JSON, WEIGHTS_NPZ,
+            FIT_STATE_JSON)
+FIT_STATE_FORMAT = "depth-pose-fit-state"
 
 
 @dataclass(frozen=True)
@@ -205,6 +208,48 @@ class ResultsFolder:
 
     def _flush(self) -> None:
         _write_json_atomic(self.root / RESULTS_JSON, self.results.to_json())
+
+
+class FitState:
+    """OUT/fit_state.json: the settings a fit ran with and each fitted frame's pose (the
+    local rotations and root translation results.json does not hold), so ``fit
+    --resume`` warm-starts exactly as a run straight through. Written atomically, and
+    before the frame's results.json entry: a frame is done when both have it."""
+
+    def __init__(self, root: Path, settings: dict, poses: dict | None = None):
+        self.path = Path(root) / FIT_STATE_JSON
+        self.settings = dict(settings)
+        self.poses: dict[int, sk.Pose] = dict(poses or {})
+
+    @classmethod
+    def read(cls, root: Path) -> "FitState":
+        path = Path(root) / FIT_STATE_JSON
+        data = _read_json(path)
+        try:
+            if data.get("format") != FIT_STATE_FORMAT:
+                raise ValueError("not a fit state file")
+            poses = {int(k): sk.Pose(np.asarray(v["rotations"], float).reshape(sk.NUM_JOINTS, 3, 3),
+                                     np.asarray(v["root_translation"], float).reshape(3))
+                     for k, v in data.get("poses", {}).items()}
+            return cls(root, data["settings"], poses)
+        except (AttributeError, KeyError, TypeError, ValueError) as exc:
+            raise DepthPoseError(f"{path}: cannot be read ({exc}); run again without "
+                                 "--resume (with --overwrite)") from None
+
+    def add(self, frame: int, pose: sk.Pose | None) -> None:
+        """Record frame's pose (None: the frame has no pose, e.g. it failed) and write."""
+        if pose is None:
+            self.poses.pop(int(frame), None)
+        else:
+            self.poses[int(frame)] = pose
+        self.write()
+
+    def write(self) -> None:
+        poses = {str(k): {"rotations": np.round(np.asarray(p.rotations), 12).reshape(-1, 9).tolist(),
+                          "root_translation": np.round(np.asarray(p.root_translation), 12).tolist()}
+                 for k, p in sorted(self.poses.items())}
+        _write_json_atomic(self.path, {"format": FIT_STATE_FORMAT, "version": 1,
+                                       "settings": self.settings, "poses": poses})
 
 
 def write_mesh_ply(path: Path, vertices: np.ndarray, faces: np.ndarray) -> None:

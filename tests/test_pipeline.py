@@ -9,6 +9,7 @@ and issue 6's quality bars against the true joints (numbers: bench/bench_fit.py)
 import hashlib
 import json
 import shutil
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -287,3 +288,64 @@ def test_fit_refuses_to_write_into_its_own_rig(fitted, library_capture, capsys):
     assert code == 1
     assert "is the rig folder itself" in capsys.readouterr().err
     assert _snapshot(fitted[0]) == before
+
+
+def test_resume_after_kill_equals_a_run_straight_through(fitted, refit_with_rig, tmp_path):
+    """``fit --rig R`` killed with SIGKILL once two frames are written, then ``--resume``:
+    every frame's joints equal the run straight through (refit_with_rig) within 1 mm;
+    the frames done before the kill are kept as they were."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    root = Path(__file__).resolve().parents[1]
+    src = tmp_path / "src"
+    src.mkdir()
+    (src / "depth_pose").symlink_to(root, target_is_directory=True)
+    capture = refit_with_rig[0].parent / "poses_only"
+    out = tmp_path / "out"
+    argv = ["fit", str(capture), "--out", str(out), "--rig", str(fitted[0]), "--no-scene",
+            "--quiet"]
+    env = dict(os.environ, PYTHONPATH=str(src))
+    proc = subprocess.Popen([sys.executable, "-m", "depth_pose", *argv], env=env,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.monotonic() + 300
+    try:
+        while time.monotonic() < deadline and proc.poll() is None:
+            try:
+                frames = json.loads((out / "results.json").read_text())["frames"]
+            except (OSError, ValueError):              # not there yet (never torn)
+                frames = []
+            if len(frames) >= 2:
+                break
+            time.sleep(0.05)
+    finally:
+        proc.send_signal(signal.SIGKILL)
+        proc.wait()
+    before = json.loads((out / "results.json").read_text())["frames"]
+    assert 2 <= len(before) < LIBRARY_POSES, "the run was not interrupted halfway"
+    code, report = _fit(argv[1:] + ["--resume"])
+    assert code == 0 and report.fitted == LIBRARY_POSES
+    assert any("resumed" in m for m in report.messages)
+    after = json.loads((out / "results.json").read_text())["frames"]
+    straight = json.loads((refit_with_rig[0] / "results.json").read_text())["frames"]
+    assert [f["frame"] for f in after] == list(range(LIBRARY_POSES))
+    for a, b in zip(after, straight):
+        diff = _mpjpe_mm(list(a["joints"].values()), list(b["joints"].values()))
+        assert diff < 1.0, (a["frame"], diff)
+    for f in before:                                   # kept, not fitted again
+        assert after[f["frame"]]["joints"] == f["joints"]
+    assert sorted(p.name for p in (out / "completed").iterdir()) == \
+        [f"frame_{k:04d}.ply" for k in range(LIBRARY_POSES)]
+
+
+def test_resume_refuses_other_settings(fitted, refit_with_rig, capsys):
+    capture = refit_with_rig[0].parent / "poses_only"
+    capsys.readouterr()
+    code, _ = _fit([capture, "--out", refit_with_rig[0], "--rig", fitted[0], "--resume",
+                    "--solver", "paper"])
+    assert code == 1
+    err = capsys.readouterr().err
+    assert "other settings" in err and "fit" in err
