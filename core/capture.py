@@ -151,7 +151,11 @@ def _read_png_uint16(path: Path, intrinsics: Intrinsics) -> np.ndarray:
             array = np.asarray(img)
     except DepthPoseError:
         raise
-    except (UnidentifiedImageError, OSError, SyntaxError, ValueError) as exc:
+    except Image.DecompressionBombError:
+        raise DepthPoseError(f"{path}: the PNG header claims an image far larger than any "
+                             "depth frame; the file is corrupt: re-export it") from None
+    except (UnidentifiedImageError, OSError, SyntaxError, ValueError, MemoryError,
+            EOFError) as exc:
         raise DepthPoseError(f"{path}: cannot read the PNG ({exc}); the file is corrupt or "
                              "truncated: re-export it or remove the frame and renumber") from None
     if array.dtype != np.uint16:
@@ -216,7 +220,7 @@ def read_skeleton(path: Path) -> Skeleton:
     for name, value in data["joints"].items():
         try:
             p = np.asarray(value, dtype=np.float64).reshape(3) * scale
-        except (TypeError, ValueError):
+        except (TypeError, ValueError, OverflowError):
             dropped.append(name)
             continue
         if not np.all(np.isfinite(p)):

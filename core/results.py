@@ -231,8 +231,11 @@ class FitState:
             poses = {int(k): sk.Pose(np.asarray(v["rotations"], float).reshape(sk.NUM_JOINTS, 3, 3),
                                      np.asarray(v["root_translation"], float).reshape(3))
                      for k, v in data.get("poses", {}).items()}
+            if not all(np.isfinite(p.rotations).all() and np.isfinite(p.root_translation).all()
+                       for p in poses.values()):
+                raise ValueError("a pose holds non-finite numbers")
             return cls(root, data["settings"], poses)
-        except (AttributeError, KeyError, TypeError, ValueError) as exc:
+        except (AttributeError, KeyError, TypeError, ValueError, OverflowError) as exc:
             raise DepthPoseError(f"{path}: cannot be read ({exc}); run again without "
                                  "--resume (with --overwrite)") from None
 
@@ -297,6 +300,9 @@ def read_mesh_ply(path: Path) -> tuple[np.ndarray, np.ndarray]:
         raise DepthPoseError(f"{path}: cannot read the PLY mesh ({exc}); re-export it") from None
     if faces.ndim != 2 or (faces.size and faces.shape[1] != 3):
         raise DepthPoseError(f"{path}: faces are not triangles; triangulate the mesh")
+    if faces.size and (faces.min() < 0 or faces.max() >= len(vertices)):
+        raise DepthPoseError(f"{path}: faces refer to vertices the file does not have; the "
+                             "file is damaged: re-export it")
     return vertices, faces
 
 

@@ -81,7 +81,13 @@ def open_source(path: Path, sensor: str | None = None, depth_scale: float | None
     preset = sensors.sensor(sensor) if sensor else None
     if kind == "clouds" and camera is not None and preset is None:
         preset = camera
-    src = reader(path, preset)
+    try:
+        src = reader(path, preset)
+    except DepthPoseError:
+        raise
+    except Exception as exc:  # noqa: BLE001 - a damaged file trips the third-party parsers
+        raise _damaged(path, exc) from None
+    src.frames = _guarded(src.frames, path)
     if depth_scale is not None:
         if not src.raw:
             raise DepthPoseError(f"{path}: --depth-scale applies to stored 16-bit depth; "
@@ -90,6 +96,29 @@ def open_source(path: Path, sensor: str | None = None, depth_scale: float | None
             raise DepthPoseError(f"--depth-scale must be positive, got {depth_scale}")
         src.intrinsics = replace(src.intrinsics, depth_scale=float(depth_scale))
     return src
+
+
+def _damaged(path: Path, exc: BaseException) -> DepthPoseError:
+    return DepthPoseError(f"{path}: cannot be read, the file is damaged ({type(exc).__name__}: "
+                          f"{exc}); re-export or re-record it")
+
+
+def _guarded(frames: Iterator, path: Path) -> Iterator:
+    """The frames of a source, where whatever a damaged file makes a third-party reader
+    raise mid-stream ends the stream with one DepthPoseError item (the conversion reports
+    it and keeps the frames read so far)."""
+    while True:
+        try:
+            item = next(frames)
+        except StopIteration:
+            return
+        except DepthPoseError as exc:
+            yield f"{path.name}", exc
+            return
+        except Exception as exc:  # noqa: BLE001 - see _damaged
+            yield f"{path.name}", _damaged(path, exc)
+            return
+        yield item
 
 
 # ---- PNG folders -----------------------------------------------------------------------
