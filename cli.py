@@ -32,6 +32,8 @@ def build_parser() -> argparse.ArgumentParser:
     _add_fit_parser(sub)
     _add_reconstruct_parser(sub)
     _add_rig_parser(sub)
+    _add_inspect_parser(sub)
+    _add_evaluate_parser(sub)
     return parser
 
 
@@ -317,6 +319,86 @@ def _cmd_synth(args) -> int:
         camera_height=cam_h, camera_tilt=cam_t, camera_roll=args.camera_roll,
         sway_deg=0.0 if args.no_sway else 1.0, **kwargs)
     print(f"wrote capture {capture} and ground truth {truth}")
+    return 0
+
+
+def _add_inspect_parser(sub) -> None:
+    """The ``inspect`` sub-command: a picture of what cleaning did to every frame."""
+    ins = sub.add_parser("inspect", help="draw what cleaning kept and removed in every frame",
+                         description="Clean every frame of CAPTURE exactly as fit does and "
+                                     "draw it: the depth image with the person kept (green), "
+                                     "the floor and walls removed (labelled), what else was "
+                                     "dropped (orange), the tracker skeleton, and a front and "
+                                     "a top view of the 3D points; one contact sheet per "
+                                     "sequence. Failed frames are framed in red with the reason.")
+    ins.add_argument("capture", type=Path, help="capture folder (CAPTURE_FORMAT.md)")
+    ins.add_argument("--out", type=Path, default=None, metavar="DIR",
+                     help="folder for the pictures (default CAPTURE/inspect)")
+    ins.add_argument("--sequence", choices=("turntable", "poses", "both"), default="both",
+                     help="which frames to draw (default both)")
+    ins.add_argument("--results", type=Path, default=None, metavar="OUT",
+                     help="a fit of this capture: pose frames without a tracker are cleaned "
+                          "with the previous fitted joints as hint, as the fit did")
+    ins.add_argument("--quiet", action="store_true", help="no progress lines")
+    ins.set_defaults(run=_cmd_inspect)
+
+
+def _cmd_inspect(args) -> int:
+    from .core.inspect import inspect_capture
+
+    seqs = ("turntable", "poses") if args.sequence == "both" else (args.sequence,)
+    rep = inspect_capture(args.capture, args.out, seqs, results_dir=args.results,
+                          progress=_progress_printer(args.quiet))
+    for seq, index, why in rep.failed:
+        print(f"{PROG}: {seq} frame {index} failed: {why}")
+    where = rep.sheets[0].parent if rep.sheets else args.out
+    print(f"{PROG}: drew {len(rep.pictures)} frames ({len(rep.failed)} failed), "
+          f"{rep.seconds_per_frame:.2f} s per frame; contact sheets: "
+          + ", ".join(p.name for p in rep.sheets) + f" in {where}")
+    return 0
+
+
+def _add_evaluate_parser(sub) -> None:
+    """The ``evaluate`` sub-command: OUT/report/ from a results folder."""
+    ev = sub.add_parser("evaluate", help="write a report (tables, plots, overlays) of a fit",
+                        description="Write OUT/report/: report.md and report.csv (RMSE per "
+                                    "pose, start against fitted; with --truth MPJPE, PCK and "
+                                    "per-joint errors; iterations, seconds, model checks), "
+                                    "plots, an overlay per frame, a contact sheet and "
+                                    "summary.png. Failed frames are listed and marked.")
+    ev.add_argument("out", type=Path, help="results folder of 'fit CAPTURE --out OUT'")
+    ev.add_argument("--truth", type=Path, default=None, metavar="TRUTH",
+                    help="ground truth of a synthetic capture (the OUT.truth folder of "
+                         "'synth OUT'); found by itself beside the capture")
+    ev.add_argument("--capture", type=Path, default=None, metavar="CAPTURE",
+                    help="the capture the results were fitted on (default: rig.json's source)")
+    ev.add_argument("--report", type=Path, default=None, metavar="DIR",
+                    help="folder to write (default OUT/report)")
+    ev.add_argument("--plots", choices=("auto", "matplotlib", "pillow"), default="auto",
+                    help="plot with matplotlib when installed (auto, default) or Pillow")
+    ev.add_argument("--no-overlays", action="store_true",
+                    help="skip the per-frame overlays and the contact sheet")
+    ev.add_argument("--quiet", action="store_true", help="no progress lines")
+    ev.set_defaults(run=_cmd_evaluate)
+
+
+def _cmd_evaluate(args) -> int:
+    from .core.report import write_report
+
+    rep = write_report(args.out, args.truth, args.capture, args.report, plots=args.plots,
+                       overlays=not args.no_overlays, progress=_progress_printer(args.quiet))
+    ev = rep.evaluation
+    for note in rep.notes:
+        print(f"{PROG}: note: {note}")
+    for row in ev.failed:
+        print(f"{PROG}: {row.label} failed: {row.error}")
+    fit, start = ev.mean("rmse_fit_mm"), ev.mean("rmse_start_mm")
+    line = f"{PROG}: {len(ev.fitted)} of {len(ev.rows)} frames fitted"
+    if fit is not None:
+        line += f", RMSE {start:.1f} -> {fit:.1f} mm"
+    if ev.mean("mpjpe_fit_mm") is not None:
+        line += f", MPJPE {ev.mean('mpjpe_start_mm'):.1f} -> {ev.mean('mpjpe_fit_mm'):.1f} mm"
+    print(line + f"; report in {rep.markdown} (plots: {rep.plot_engine})")
     return 0
 
 

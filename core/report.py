@@ -262,9 +262,10 @@ def markdown(ev: Evaluation, pictures: dict, plot_engine: str) -> str:
              + " | Mean |")
     L.append("|---" * (len(ev.rows) + 2) + "|")
     for name, vals, mean in rows:
-        L.append(f"| {name} | " + " | ".join("failed" if r.failed and v is None else _fmt(v)
+        nd = 0 if name == "Iterations" else 2 if name.startswith("Seconds") else 1
+        L.append(f"| {name} | " + " | ".join("failed" if r.failed and v is None else _fmt(v, nd)
                                             for r, v in zip(ev.rows, vals))
-                 + f" | {_fmt(mean)} |")
+                 + f" | {_fmt(mean, max(nd, 1))} |")
     L += ["", "RMSE: root mean square distance of the frame's data points to the model "
           "(results.json `rmse_init_m`, `rmse_m`); means over the fitted frames."]
     if ev.truth is not None:
