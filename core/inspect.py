@@ -198,7 +198,7 @@ def _clean_poses(capture: Capture, results) -> Iterator[InspectedFrame]:
                 if not ok:
                     err = f"{rel}: {why}"
             except DepthPoseError as exc:
-                err = str(exc) if rel in str(exc) else f"{rel}: {exc}"
+                err = str(exc)                     # as fit_sequence's entry says it
         if err is None:
             prior_centre = cf.centroid
             if frame.index in fitted:
