@@ -3,15 +3,17 @@
 ``jobs`` holds the worker-thread/modal machinery the long stages share, ``session``
 the per-scene cache between stages (and its load handler).
 """
-from . import (bake_completed, build_rig, export_animation, fit_poses, import_capture,
-               reconstruct_body, reset_settings, session)
+from . import (bake_completed, build_rig, evaluate, export_animation, fit_poses, import_capture,
+               inspect_capture, reconstruct_body, reset_settings, session)
 
 _MODULES = (
     session,
     import_capture,
+    inspect_capture,
     reconstruct_body,
     build_rig,
     fit_poses,
+    evaluate,
     bake_completed,
     export_animation,
     reset_settings,

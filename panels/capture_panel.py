@@ -17,6 +17,7 @@ class DEPTHPOSE_PT_capture(DepthPoseStagePanel, bpy.types.Panel):
         layout.prop(settings, "capture_dir", text="")
         layout.prop(settings, "import_stride")
         layout.operator("depth_pose.import_capture", icon='IMPORT')
+        layout.operator("depth_pose.inspect_capture", icon='VIEWZOOM')
         state = bpy_glue.capture_state(context.scene)
         if state is None:
             layout.label(text="No capture imported")

@@ -86,6 +86,7 @@ class DEPTHPOSE_PT_fit(DepthPoseStagePanel, bpy.types.Panel):
         row.prop(s, "fit_scope", expand=True)
         layout.prop(s, "replace_results")
         layout.operator("depth_pose.fit_poses", icon='POSE_HLT')
+        layout.operator("depth_pose.evaluate", icon='GRAPH')
         rig = bpy_glue.find_rig(scene)
         state = bpy_glue.fit_state(rig.armature) if rig is not None else None
         if state is None:

@@ -147,3 +147,23 @@ def test_evaluate_command(fitted, tmp_path, capsys):
     assert "2 of 3 frames fitted" in said and "Pose2 failed" in said
     assert (dest / "report.md").is_file() and (dest / "report.csv").is_file()
     assert (dest / "summary.png").is_file() and (dest / "contact_sheet.png").is_file()
+
+
+def test_operators_in_blender(bpy, scene, fitted, tmp_path):
+    """Inspect Capture and Evaluate from the panels, inside Blender (Pillow plots where
+    matplotlib is absent), on the fitted capture; the failed frame is marked."""
+    import shutil
+
+    cap, truth, out = fitted
+    mine = tmp_path / "out"
+    shutil.copytree(out, mine, ignore=shutil.ignore_patterns("report"))
+    s = scene.depth_pose
+    s.capture_dir = str(cap)
+    s.output_dir = str(mine)
+    assert bpy.ops.depth_pose.evaluate() == {'FINISHED'}
+    md = (mine / "report" / "report.md").read_text()
+    assert "**1 failed**" in md
+    assert "summary.png" in bpy.data.images
+    assert bpy.ops.depth_pose.inspect_capture() == {'FINISHED'}
+    assert (cap / "inspect" / "contact_sheet_poses.png").is_file()
+    shutil.rmtree(cap / "inspect")
