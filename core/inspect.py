@@ -18,6 +18,7 @@ from pathlib import Path
 from typing import Callable, Iterator
 
 import numpy as np
+from scipy import ndimage
 
 from . import draw
 from .capture import Capture, Intrinsics, open_capture
@@ -263,11 +264,13 @@ def depth_panel(frame: InspectedFrame, candidates: list | None = None) -> np.nda
     im = draw.to_pil(img)
     names = plane_names(frame.background)
     for k in range(len(planes)):
-        vs, us = np.nonzero(planes[k][::4, ::4])
-        if len(vs) < 20:
+        coarse = planes[k][::4, ::4]
+        if coarse.sum() < 20:
             continue
-        j = int(np.argmin((vs - np.median(vs)) ** 2 + (us - np.median(us)) ** 2))
-        v, u = 4 * int(vs[j]), 4 * int(us[j])           # the plane pixel nearest its middle
+        # the label goes where the plane is widest: deepest inside its region
+        inside = ndimage.distance_transform_edt(np.pad(coarse, 1))[1:-1, 1:-1]
+        v, u = np.unravel_index(int(np.argmax(inside)), coarse.shape)
+        v, u = 4 * int(v), 4 * int(u)
         draw.text(im, (max(u - 15, 0), v), names[k], size=12, bg=_plane_colour(frame.background, k))
     if candidates:
         for m, score, p, _ in candidates:
@@ -362,6 +365,8 @@ def views_panel(frame: InspectedFrame, size: int, max_points: int = 40000) -> np
             if 0 <= gx < size:
                 v[:, gx] = (40, 40, 46)
         draw.splat(v, uv[order], colours[order], radius=0)
+        person = c[order] == 200                       # no grid moire on the person
+        draw.splat(v, uv[order][person], colours[order][person], radius=1)
     im = draw.to_pil(out)
     draw.text(im, (4, 2), "front", size=12)
     draw.text(im, (size + 4, 2), "top (camera below)", size=12)
