@@ -445,6 +445,9 @@ def inspect_capture(capture_dir: Path, out_dir: Path | None = None,
     (OUT: CAPTURE/inspect by default). results_dir: a fit of this capture (its fitted
     joints are the hint for pose frames without a tracker, as in the fit)."""
     capture = open_capture(Path(capture_dir), require_turntable=False, require_poses=False)
+    if not capture.turntable and not capture.poses:
+        raise DepthPoseError(f"{capture.root}: no depth frames in turntable/ or poses/; pass a "
+                             "capture folder (CAPTURE_FORMAT.md)")
     out = Path(out_dir) if out_dir is not None else capture.root / "inspect"
     results = None
     if results_dir is not None:

@@ -41,6 +41,8 @@ PCK_THRESHOLDS = (0.05, 0.10)
 #: Colour scale of a data point's distance to the completed body: 0 (green) to this (red),
 #: 3 cm: about twice the fitted RMSE of a good frame, so red means "not explained".
 DISTANCE_SCALE = 0.03
+#: Colour of data points drawn without a fitted body (a failed frame).
+NO_BODY_DATA = (110, 160, 255)
 ENERGY_KEY = "energies_m2"          # per-frame field of results.json (per-iteration E)
 
 
@@ -450,8 +452,10 @@ def body_views(vertices: np.ndarray | None, faces: np.ndarray | None, data: np.n
     allp = np.concatenate(pts)
     dcol = None
     if data is not None and len(data):
-        dist = cKDTree(vertices).query(data)[0] if have_body else np.zeros(len(data))
-        dcol = _distance_colours(dist)
+        if have_body:
+            dcol = _distance_colours(cKDTree(vertices).query(data)[0])
+        else:                                   # nothing to measure against: one colour
+            dcol = np.tile(np.array(NO_BODY_DATA, np.uint8), (len(data), 1))
     up = np.asarray(up, float) / np.linalg.norm(up)
     side_axis = np.array([0.0, 0.0, 1.0]) - up[2] * up          # away from the camera
     side_axis /= np.linalg.norm(side_axis)
@@ -490,7 +494,7 @@ def body_views(vertices: np.ndarray | None, faces: np.ndarray | None, data: np.n
     draw.text(im, (size + 4, 2), "from the side (camera at left)", size=12)
     if dcol is not None:
         draw.text(im, (4, size - 16), f"data: green on the body, red {DISTANCE_SCALE * 100:.0f}"
-                  " cm off", size=11)
+                  " cm off" if have_body else "data points (blue): no fitted body", size=11)
     from PIL import ImageDraw
     ImageDraw.Draw(im).line([(size, 0), (size, size)], fill=(90, 90, 90))
     return draw.from_pil(im)
