@@ -167,3 +167,28 @@ def test_operators_in_blender(bpy, scene, fitted, tmp_path):
     assert bpy.ops.depth_pose.inspect_capture() == {'FINISHED'}
     assert (cap / "inspect" / "contact_sheet_poses.png").is_file()
     shutil.rmtree(cap / "inspect")
+
+
+def test_energies_and_reconstruction_are_used_when_present(fitted, tmp_path):
+    """results.json's per-frame "energies_m2" (when the fit writes them) become the
+    convergence curves; OUT/reconstruction.json's turn coverage goes into report.md."""
+    import shutil
+
+    from depth_pose.core.report import energy_curves, write_report
+
+    out = tmp_path / "out"
+    shutil.copytree(fitted[2], out, ignore=shutil.ignore_patterns("report"))
+    data = json.loads((out / "results.json").read_text())
+    for f in data["frames"]:
+        if "rmse_m" in f:
+            f["energies_m2"] = [f["rmse_init_m"] ** 2, 2e-4, f["rmse_m"] ** 2]
+    (out / "results.json").write_text(json.dumps(data))
+    (out / "reconstruction.json").write_text(json.dumps(
+        {"turn_deg": 351.5, "frames_registered": 16, "frames_total": 16, "loop_closed": True}))
+    rep = write_report(out, fitted[1], plots="pillow", overlays=False)
+    xs, ys, full = energy_curves(rep.evaluation)
+    assert full and len(ys) == 2 and all(len(y) == 3 for y in ys)
+    assert ys[0][-1] == pytest.approx((rep.evaluation.fitted[0].rmse_fit_mm / 1000) ** 2)
+    md = rep.markdown.read_text()
+    assert "turn covered 351.5 degrees" in md
+    assert not any("energies" in n for n in rep.notes)
