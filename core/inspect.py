@@ -101,7 +101,8 @@ def clean_capture(capture, sequences=("turntable", "poses"), results=None,
     hint's mean, ``clean_frame(depth, intr, background, CleanSettings(),
     prior=prior_centre, skeleton=hint, surface=False)``, then ``is_plausible_person(
     cleaned.points, background.floor_plane, background.noise, cleaned.touches_border)``;
-    after a success prior_centre is the person's centroid.
+    after a fitted frame prior_centre is the person's centroid and the hint of the
+    next frame without a tracker its fitted joints.
     """
     if not isinstance(capture, Capture):
         capture = open_capture(Path(capture), require_turntable=False, require_poses=False)
@@ -200,10 +201,11 @@ def _clean_poses(capture: Capture, results) -> Iterator[InspectedFrame]:
                     err = f"{rel}: {why}"
             except DepthPoseError as exc:
                 err = str(exc)                     # as fit_sequence's entry says it
-        if err is None:
+        # the fit moves its prior on only after a frame it fitted (with results we know
+        # which; without, a cleaned frame is taken as fitted)
+        if err is None and (results is None or frame.index in fitted):
             prior_centre = cf.centroid
-            if frame.index in fitted:
-                previous = fitted[frame.index]
+            previous = fitted.get(frame.index, previous)
         yield InspectedFrame("poses", frame.index, depth, cf, err, background, tracker, intr,
                              tuple(cf.notes) if cf is not None else ())
 
