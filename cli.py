@@ -351,6 +351,8 @@ def _cmd_inspect(args) -> int:
                           progress=_progress_printer(args.quiet))
     for seq, index, why in rep.failed:
         print(f"{PROG}: {seq} frame {index} failed: {why}")
+    for seq, index, why in rep.implausible:
+        print(f"{PROG}: {seq} frame {index} used, but {why}")
     where = rep.sheets[0].parent if rep.sheets else args.out
     print(f"{PROG}: drew {len(rep.pictures)} frames ({len(rep.failed)} failed), "
           f"{rep.seconds_per_frame:.2f} s per frame; contact sheets: "

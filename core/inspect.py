@@ -8,7 +8,8 @@ walls each its colour, labelled) and what else it dropped (orange), the tracker
 skeleton (red), the candidates and their plausibility; beside it a front and a top
 view of the frame's 3D points in the same colours. A frame whose person was not found
 or is implausible is framed in red and says why. :func:`inspect_capture` writes one
-picture per frame and a contact sheet of all of them. Pillow only (works in Blender).
+picture per frame and a contact sheet of all of them; a used frame whose person is implausible is framed in orange.
+Pillow only (works in Blender).
 """
 from __future__ import annotations
 
@@ -53,6 +54,17 @@ class InspectedFrame:
     @property
     def failed(self) -> bool:
         return self.error is not None
+
+    @property
+    def implausible(self) -> str | None:
+        """Why a kept person is not person-like (core.clean.is_plausible_person), or
+        None. Pose frames that fail it are errors (the fit skips them); turntable frames
+        are used all the same, so they are only marked."""
+        if self.cleaned is None:
+            return None
+        ok, why = is_plausible_person(self.cleaned.points, self.background.floor_plane,
+                                      self.background.noise, self.cleaned.touches_border)
+        return None if ok else why
 
 
 def _tracker(capture: Capture, frame) -> np.ndarray | None:
@@ -413,10 +425,12 @@ def frame_picture(frame: InspectedFrame, candidates: bool | None = None) -> np.n
                       size=13, bg=draw.FAIL)
     else:
         cf = frame.cleaned
+        odd = frame.implausible
         draw.text(im, (6, 4), f"{title}  person kept: {int(cf.mask.sum())} px, score "
-                  f"{cf.score:.2f}", size=15)
-        if frame.notes:
-            draw.text(im, (6, 22), frame.notes[0][:120], size=11)
+                  f"{cf.score:.2f}" + ("  IMPLAUSIBLE" if odd else ""),
+                  colour=draw.DROPPED if odd else draw.TEXT, size=15)
+        if odd or frame.notes:
+            draw.text(im, (6, 22), (odd or frame.notes[0])[:120], size=11)
     # legend
     x = w + right.shape[1] - 330
     for name, col in (("kept", draw.KEPT), ("dropped", draw.DROPPED), ("floor", draw.FLOOR),
@@ -426,18 +440,22 @@ def frame_picture(frame: InspectedFrame, candidates: bool | None = None) -> np.n
     out = draw.from_pil(im)
     if frame.failed:
         draw.border(out, draw.FAIL, 4)
+    elif frame.implausible:
+        draw.border(out, draw.DROPPED, 4)
     return out
 
 
 @dataclass(frozen=True)
 class InspectReport:
-    """What inspect_capture wrote: pictures (one per frame), the contact sheet, the
-    failed frames as (sequence, index, reason), seconds per frame."""
+    """What inspect_capture wrote: pictures (one per frame), the contact sheets, the
+    failed frames as (sequence, index, reason), seconds per frame, and the used frames
+    whose person is implausible (turntable frames: the reconstruction fuses them)."""
 
     pictures: tuple[Path, ...]
     sheets: tuple[Path, ...]
     failed: tuple[tuple[str, int, str], ...]
     seconds_per_frame: float
+    implausible: tuple[tuple[str, int, str], ...] = ()
 
 
 def inspect_capture(capture_dir: Path, out_dir: Path | None = None,
@@ -455,7 +473,7 @@ def inspect_capture(capture_dir: Path, out_dir: Path | None = None,
     if results_dir is not None:
         from .results import read_results
         results = read_results(results_dir)
-    pictures, sheets, failed = [], [], []
+    pictures, sheets, failed, implausible = [], [], [], []
     t0 = time.perf_counter()
     count = 0
     total = sum(len(getattr(capture, s)) for s in sequences)
@@ -468,9 +486,13 @@ def inspect_capture(capture_dir: Path, out_dir: Path | None = None,
             pic = frame_picture(frame)
             pictures.append(draw.save_png(pic, out / f"{seq}_{frame.index:04d}.png"))
             tiles.append(pic[40:, : frame.depth.shape[1]])
+            odd = None if frame.failed else frame.implausible
             labels.append(f"{seq[:4]} {frame.index}" + (
-                "" if frame.failed else f"  {frame.cleaned.score:.2f}"))
+                "" if frame.failed else f"  {frame.cleaned.score:.2f}") +
+                ("  IMPLAUSIBLE" if odd else ""))
             bad.append(frame.failed)
+            if odd:
+                implausible.append((seq, frame.index, odd))
             if frame.failed:
                 failed.append((seq, frame.index, frame.error))
             count += 1
@@ -480,4 +502,4 @@ def inspect_capture(capture_dir: Path, out_dir: Path | None = None,
                                        f"{len(tiles)} frames, {nfail} failed")
             sheets.append(draw.save_png(sheet, out / f"contact_sheet_{seq}.png", palette=True))
     return InspectReport(tuple(pictures), tuple(sheets), tuple(failed),
-                         (time.perf_counter() - t0) / max(count, 1))
+                         (time.perf_counter() - t0) / max(count, 1), tuple(implausible))

@@ -138,3 +138,22 @@ def test_inspect_command_writes_pictures_and_sheets(capture_with_empty_frame, tm
     for p in out.iterdir():
         a = np.asarray(Image.open(p).convert("RGB"))
         assert a.std() > 10, p.name
+
+
+def test_implausible_person_is_marked(inspected):
+    """A kept "person" that is a flat slab (a wall piece, 1.6 x 0.9 m, 2 mm noise) is
+    marked implausible and framed in orange."""
+    from dataclasses import replace
+
+    from depth_pose.core import draw
+    from depth_pose.core.inspect import frame_picture
+
+    f = inspected[0]
+    rng = np.random.default_rng(0)
+    x, y = np.meshgrid(np.linspace(-0.45, 0.45, 60), np.linspace(-0.8, 0.8, 100))
+    wall = np.column_stack([x.ravel(), y.ravel(), 3.0 + 0.002 * rng.standard_normal(x.size)])
+    fake = replace(f, cleaned=replace(f.cleaned, points=wall))
+    assert fake.implausible and "planar" in fake.implausible
+    assert inspected[0].implausible is None
+    pic = frame_picture(fake)
+    assert (pic[:4] == draw.DROPPED).all()
