@@ -271,8 +271,10 @@ def bar_chart(groups: list[str], series: dict, title: str, ylabel: str,
 
 
 def line_chart(curves: list[np.ndarray], labels: list[str], title: str, xlabel: str,
-               ylabel: str, size=(720, 360), log: bool = False) -> np.ndarray:
-    """Line chart with Pillow: one polyline per curve (y values at x = 0, 1, ...)."""
+               ylabel: str, size=(720, 360), log: bool = False,
+               xs: list[np.ndarray] | None = None) -> np.ndarray:
+    """Line chart with Pillow: one polyline per curve, y at x = xs[k] (default 0, 1,
+    ...), a dot at each point."""
     from PIL import ImageDraw
 
     w, h = size
@@ -291,7 +293,8 @@ def line_chart(curves: list[np.ndarray], labels: list[str], title: str, xlabel: 
     lo, hi = float(allv.min()), float(allv.max())
     if hi - lo < 1e-9:
         hi = lo + 1.0
-    xmax = max(len(y) for y in ys) - 1 or 1
+    xs = [np.arange(len(y)) for y in ys] if xs is None else [np.asarray(x, float) for x in xs]
+    xmax = int(max(x.max() for x in xs)) or 1
     d.line([(left, top), (left, top + ph), (left + pw, top + ph)], fill=(40, 40, 40))
     for t in np.linspace(lo, hi, 5):
         y = top + ph - ph * (t - lo) / (hi - lo)
@@ -301,10 +304,10 @@ def line_chart(curves: list[np.ndarray], labels: list[str], title: str, xlabel: 
     for x in range(xmax + 1):
         d.text((left + pw * x / xmax - 3, top + ph + 4), str(x), fill=(40, 40, 40), font=font(10))
     rng = np.random.default_rng(0)
-    for k, y in enumerate(ys):
+    for k, (x, y) in enumerate(zip(xs, ys)):
         col = tuple(int(c) for c in rng.integers(30, 200, 3))
         pts = [(left + pw * i / xmax, top + ph - ph * (f(v) - lo) / (hi - lo))
-               for i, v in enumerate(y)]
+               for i, v in zip(x, y)]
         if len(pts) > 1:
             d.line(pts, fill=col, width=2)
         for p in pts:

@@ -398,12 +398,7 @@ def plot_energy(ev: Evaluation, plt=None, size=(720, 360)) -> np.ndarray:
     title = "E per iteration, every frame" if full else \
         "E at start and end of every frame (no per-iteration energies in results.json)"
     if plt is None:
-        if full:
-            return draw.line_chart(ys, [], title, "iteration", "E m^2", size, log=True)
-        # two points per frame at 0 and N: resample onto integer iterations for Pillow
-        curves = [np.interp(np.arange(x[-1] + 1), x, np.log(y)) for x, y in zip(xs, ys)]
-        return draw.line_chart([np.exp(c) for c in curves], [], title, "iteration", "E m^2",
-                               size, log=True)
+        return draw.line_chart(ys, [], title, "iteration", "E m^2", size, log=True, xs=xs)
     fig, ax = plt.subplots(figsize=(size[0] / 100, size[1] / 100))
     for x, y, r in zip(xs, ys, ev.fitted):
         ax.plot(x, y, marker="o", ms=3, lw=1, label=r.label if len(xs) <= 12 else None,
