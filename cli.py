@@ -199,7 +199,7 @@ def _add_reconstruct_parser(sub) -> None:
 def _cmd_reconstruct(args) -> int:
     from dataclasses import replace
 
-    from .core.capture import _write_json_atomic, open_capture
+    from .core.capture import open_capture
     from .core.clean import CleanSettings
     from .core.errors import DepthPoseError
     from .core.reconstruct import ReconstructSettings, reconstruct_body
@@ -219,12 +219,11 @@ def _cmd_reconstruct(args) -> int:
         voxel_size=args.voxel_mm / 1000.0)
     capture = open_capture(args.capture, require_poses=False)
     body = reconstruct_body(capture, settings, progress=_progress_printer(args.quiet))
+    from .core.pipeline import write_reconstruction_report
+
     rep = body.report
     write_mesh_ply(model, body.vertices, body.faces)
-    info = {"model": MODEL_PLY, "capture": str(capture.root), **rep.to_json()}
-    if body.floor is not None:
-        info["floor_plane"] = [round(float(c), 7) for c in body.floor]
-    _write_json_atomic(args.out / "reconstruction.json", info)
+    write_reconstruction_report(args.out, body, capture)
     for frame, reason in rep.frames_rejected:
         print(f"{PROG}: note: frame {frame} left out: {reason}")
     for message in rep.warnings:

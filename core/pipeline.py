@@ -97,6 +97,7 @@ def run_pipeline(capture_dir: Path, out_dir: Path, settings: PipelineSettings = 
         results = ResultsFolder(out_dir, overwrite=overwrite)
         body = reconstruct_body(capture, progress=_stage(progress, 0.0, 0.4))
         messages += list(getattr(body, "messages", ()))
+        write_reconstruction_report(results.root, body, capture)
         tracker = _standard_pose_skeleton(capture, messages)
         if _stage(progress, 0.4, 0.5)(0.0, "building the rig"):
             raise Cancelled("cancelled before the rig was built")
@@ -186,6 +187,20 @@ def load_rig(rig_dir: Path, settings: PipelineSettings = PipelineSettings(),
         messages.append(f"fitted with the rig in {folder.root} ({len(rig.rest_vertices)} "
                         "vertices); model.ply and rest_joints are written facing the camera")
     return rig
+
+
+def write_reconstruction_report(out_dir: Path, body, capture: Capture) -> Path:
+    """OUT/reconstruction.json: frames used and left out, turn, watertightness, counts,
+    seconds and the floor plane of a reconstruction (core.reconstruct.BodyReconstruction)."""
+    from .capture import _write_json_atomic
+    from .results import MODEL_PLY, RECONSTRUCTION_JSON
+
+    info = {"model": MODEL_PLY, "capture": str(capture.root), **body.report.to_json()}
+    if body.floor is not None:
+        info["floor_plane"] = [round(float(c), 7) for c in body.floor]
+    path = Path(out_dir) / RECONSTRUCTION_JSON
+    _write_json_atomic(path, info)
+    return path
 
 
 def write_model(results: ResultsFolder, rig, source: str = "") -> None:
@@ -319,7 +334,7 @@ def fit_sequence(capture: Capture, rig, background, settings: PipelineSettings,
             frame=frame.index, depth=depth_rel, joints=result.joints,
             init_joints=result.init_joints, rmse_init_m=result.rmse_init, rmse_m=result.rmse,
             iterations=result.iterations, converged=result.converged, seconds=seconds,
-            notes=tuple(notes))
+            notes=tuple(notes), energies_m2=tuple(result.energies))
         if state is not None:
             state.add(frame.index, result.pose)
         if results is not None:

@@ -28,8 +28,10 @@ SCENE_BLEND = "scene.blend"
 RIG_JSON = "rig.json"              # the rig folder's files (core/rigfolder.py): a results
 WEIGHTS_NPZ = "weights.npz"        # folder is a rig folder too
 FIT_STATE_JSON = "fit_state.json"  # what `fit --resume` needs beyond results.json
+RECONSTRUCTION_JSON = "reconstruction.json"   # the turntable's reconstruction report
+REPORT_DIR = "report"              # written by `evaluate OUT`
 _OUTPUTS = (RESULTS_JSON, MODEL_PLY, COMPLETED_DIR, SCENE_BLEND, RIG_JSON, WEIGHTS_NPZ,
-            FIT_STATE_JSON)
+            FIT_STATE_JSON, RECONSTRUCTION_JSON, REPORT_DIR)
 FIT_STATE_FORMAT = "depth-pose-fit-state"
 
 
@@ -53,6 +55,7 @@ class FrameResult:
     seconds: float | None = None
     error: str | None = None
     notes: tuple[str, ...] = ()
+    energies_m2: tuple[float, ...] | None = None     # E(b) per iteration, [0] at the start
 
     def to_json(self) -> dict:
         out: dict = {"frame": int(self.frame), "depth": self.depth}
@@ -72,6 +75,8 @@ class FrameResult:
             out["error"] = self.error
         if self.notes:
             out["notes"] = list(self.notes)
+        if self.energies_m2 is not None:
+            out["energies_m2"] = [float(f"{e:.6g}") for e in self.energies_m2]
         return out
 
     @staticmethod
@@ -84,7 +89,9 @@ class FrameResult:
             rmse_m=_float_or_none(data.get("rmse_m")),
             iterations=data.get("iterations"), converged=data.get("converged"),
             seconds=_float_or_none(data.get("seconds")), error=data.get("error"),
-            notes=tuple(data.get("notes", ())))
+            notes=tuple(data.get("notes", ())),
+            energies_m2=tuple(float(e) for e in data["energies_m2"])
+            if isinstance(data.get("energies_m2"), list) else None)
 
 
 @dataclass(frozen=True)

@@ -69,8 +69,8 @@ from .synth_body import BODY_TO_CAMERA, Body, BodyParams, linear_blend_skin, mak
 from .synth_library import LibraryBody, load_library_body, segment_rotations
 from .synth_poses import POSE_NAMES, build_pose, sway_rotations, to_camera_axes
 from .synth_rooms import ROOMS, build_room, make_stage
-from .synth_scene import LABELS, SENSORS, Camera, NoiseModel, Prop, Renderer, \
-    StructuredLightNoise, box_distance, box_prop, chair_prop, room_props
+from .synth_scene import LABELS, SENSORS, Camera, Renderer, box_distance, box_prop, chair_prop, \
+    room_props
 
 J = sk.JOINT_INDEX
 TRUTH_FORMAT = "depth-pose-synth-truth"

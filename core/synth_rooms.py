@@ -291,7 +291,7 @@ def _side_wall(stage: Stage, side, rng):
 def second_person(stage: Stage, rng, seed):
     """Another synthetic person beside or behind the subject, clear of its sweep."""
     from . import synth_body as sb
-    from .synth_poses import build_pose, to_camera_axes
+    from .synth_poses import build_pose
     from . import skeleton as sk
 
     cam = stage.camera

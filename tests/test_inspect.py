@@ -114,7 +114,7 @@ def test_inspect_agrees_with_the_fit_on_failed_frames(capture_with_empty_frame, 
 
     cap = capture_with_empty_frame[0]
     out = tmp_path / "fit"
-    assert cli.main(["fit", str(cap), "--out", str(out), "--no-scene", "--quiet"]) == 0
+    assert cli.main(["fit", str(cap), "--out", str(out), "--no-scene", "--quiet"]) == cli.EXIT_FRAMES_FAILED
     res = read_results(out)
     failed_fit = {f.frame for f in res.frames if f.error is not None}
     frames = list(clean_capture(cap, ("poses",), results=res))

@@ -77,7 +77,8 @@ def test_zip_contents(built_zip, blender_ext):
                      "panels/__init__.py", "panels/capture_panel.py",
                      "core/__init__.py", "core/capture.py", "core/skeleton.py"):
         assert required in names, required
-    dev_only = ("tests/", "bench/", "scripts/", ".ci/", ".venv/", ".git/", "dist/", "example/")
+    dev_only = ("tests/", "bench/", "scripts/", ".ci/", ".venv/", ".git/", "dist/", "example/",
+                "docs/report/")
     leaked = sorted(n for n in names if n.startswith(dev_only) or "__pycache__" in n
                     or n.endswith((".pyc", ".zip", ".blend1"))
                     or n in ("pyproject.toml", "requirements-dev.txt", ".gitignore"))

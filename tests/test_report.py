@@ -26,7 +26,7 @@ def fitted(tmp_path_factory):
     write_depth_png(c.poses[1].depth, np.zeros((c.intrinsics.height, c.intrinsics.width)),
                     c.intrinsics)
     out = root / "out"
-    assert cli.main(["fit", str(cap), "--out", str(out), "--no-scene", "--quiet"]) == 0
+    assert cli.main(["fit", str(cap), "--out", str(out), "--no-scene", "--quiet"]) == cli.EXIT_FRAMES_FAILED   # pose 1 fails
     return cap, truth, out
 
 

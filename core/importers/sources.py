@@ -630,7 +630,7 @@ def _read_bag_rosbags(path: Path, preset: Intrinsics | None) -> Source:
             raise DepthPoseError(f"{path}: no camera_info for the depth stream; pass --sensor "
                                  "realsense_d435 (or another) for its intrinsics")
         intr = replace(preset, depth_scale=scale)
-        notes = [f"no camera_info: intrinsics of the --sensor preset"]
+        notes = ["no camera_info: intrinsics of the --sensor preset"]
     else:
         w, h, K = k
         rng = preset or sensors.REALSENSE_D435
