@@ -139,7 +139,7 @@ def run_mode(capture, truth, rig, background, fit: FitSettings):
             per_joint = 1000 * np.linalg.norm(result.joints - true, axis=1)
             worst = int(np.argmax(per_joint))
             row.update(start=mpjpe_mm(result.init_joints, true), fit=mpjpe_mm(result.joints, true),
-                       worst=f"{sk.JOINT_NAMES[worst]} {per_joint[worst]:.0f}",
+                       worst=f"{sk.JOINT_NAMES[worst]} {per_joint[worst]:.0f}", per_joint=per_joint,
                        rmse=result.rmse, rmse_init=result.rmse_init,
                        iterations=result.iterations, fit_seconds=result.seconds,
                        notes=entry.notes)

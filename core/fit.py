@@ -51,8 +51,16 @@ class FitSettings:
     prior_weight: float = 1e-4             # m^2 per rad^2 toward the start, for unseen parts
     truncation: float = 0.1                # E(b): data farther than this count as this
     energy_spacing: float = 0.015          # model points of E(b): one rest vertex per voxel
-    limb_restarts: bool = False            # refit limbs toward data left unexplained (off: see note)
-    limb_unexplained: int = 25             # ... clusters of at least this many points
+    # Limb restarts: refit a limb toward a cluster of data the fit left unexplained (a
+    # tracker limb grossly off, a squat's folded leg). On the six calibration library
+    # bodies (14 poses each, whole pipeline) they took MPJPE 19.4 -> 19.0 mm (walk_step
+    # 25 -> 20 mm); on the held-out dev_teen 16+7 capture the squat 60 -> 24 mm.
+    limb_restarts: bool = True
+    # ... clusters of at least this many data points (data_spacing voxels): about a
+    # forearm's visible side, 8 cm x 25 cm at 2 cm spacing. Every restart kept on the
+    # calibration bodies had 58-168; 25 gave the same MPJPE at 1.76x the fit's CPU
+    # time a frame (residue of the modelling gap triggers futile restarts), 50: 1.3x.
+    limb_unexplained: int = 50
     max_limb_restarts: int = 2             # ... the largest this many clusters
     restart_iterations: int = 4
 

@@ -147,3 +147,41 @@ def test_starts_from_a_partial_tracker_and_from_nothing(rigs):
     assert _mpjpe(result.joints[torso], true_joints[torso]) < 60
     with pytest.raises(Exception, match="too few"):
         choose_start(fm, data[:10], KINECT_V2, None, None, settings)
+
+
+@pytest.fixture(scope="session")
+def library_fit(library_capture, library_truth, tmp_path_factory):
+    """The whole pipeline (reconstruct, rig, fit) on the held-out library body's capture:
+    per pose frame the fit's and the tracker's MPJPE (mm) against the true joints."""
+    from depth_pose.core.capture import open_capture
+    from depth_pose.core.pipeline import PipelineSettings, run_pipeline
+
+    capture = open_capture(library_capture[0])
+    report = run_pipeline(library_capture[0], tmp_path_factory.mktemp("library_fit") / "out",
+                          PipelineSettings(write_completed=False))
+    rows = []
+    for frame, result in zip(capture.poses, report.fits):
+        true = library_truth.pose_joints[frame.index]
+        tracker = capture.skeleton(frame).joints
+        fitted = np.nan if result is None else _mpjpe(result.joints, true)
+        rows.append((library_truth.pose_names[frame.index], fitted, _mpjpe(tracker, true)))
+    return rows
+
+
+def test_fit_on_a_held_out_library_body(library_fit):
+    # dev_teen (held out of every calibration), 7 pose frames, anny's own skinning (not
+    # the rig's 18-bone LBS), a biased noisy tracker with gross limb errors. Measured at
+    # this commit: per frame 21, 17, 24 (squat), 16, 22, 17, 20 mm, mean 19.5 (the rig's
+    # rest joints alone are 13.5 mm off); before the limb restarts the squat ended in a
+    # wrong minimum at 60 mm. Bars: the mean within 2.5 mm of that, no frame above 30.
+    fitted = np.array([r[1] for r in library_fit])
+    assert np.isfinite(fitted).all(), library_fit
+    assert fitted.mean() < 22.0, library_fit
+    assert fitted.max() < 30.0, library_fit
+
+
+def test_every_library_frame_beats_its_tracker(library_fit):
+    # measured: tracker 32-69 mm per frame, fit 16-24 mm; each frame must end closer to
+    # the truth than the tracker's skeleton it started from
+    for name, fitted, tracker in library_fit:
+        assert fitted < tracker, f"{name}: fit {fitted:.1f} mm, tracker {tracker:.1f} mm"
