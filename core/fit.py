@@ -41,12 +41,16 @@ class FitSettings:
     max_iterations: int = 8
     tolerance: float = 5e-3                # stop when E drops by less than this fraction
     sigma_start: float = 0.025             # CPD sigma at the first iteration
-    sigma_end: float = 0.012               # ... annealed geometrically down to this
+    # ... annealed geometrically down to this. 8 mm: over the six calibration library
+    # bodies (84 frames, whole pipeline) MPJPE 19.0 mm at 12 mm, 18.8 at 8, 19.0 at 6.
+    sigma_end: float = 0.008
     sigma_decay: float = 0.7
     outlier_weight: float = 0.1            # CPD uniform component
     sample_spacing: float = 0.035          # model points for the solver: one per voxel
     data_spacing: float = 0.02             # data points: one per voxel
-    point_to_plane: float = 0.7            # share of point-to-plane in the GN objective
+    # share of point-to-plane in the GN objective. Calibration library bodies: MPJPE
+    # 19.4 mm at 0.5, 19.0 at 0.7, 18.7 at 0.85, 18.9 at 0.95; with sigma_end 8 mm, 18.5.
+    point_to_plane: float = 0.85
     damping: float = 1e-3                  # Levenberg damping, relative to the diagonal
     prior_weight: float = 1e-4             # m^2 per rad^2 toward the start, for unseen parts
     truncation: float = 0.1                # E(b): data farther than this count as this
@@ -310,6 +314,13 @@ def _iterate(model, state: _State, init_pose, data, data_tree, energy, settings:
     return state, iterations, converged
 
 
+#: A limb restart is fitted further only if its start's RMSE is at most this times the
+#: current fit's. On the six calibration library bodies (84 frames) the restart_iterations
+#: refit lowered a start's RMSE by at most 41% (end/start >= 0.59), so a start above
+#: 1/0.59 = 1.7x cannot win; every restart kept there started at 0.6-1.2x, every
+#: futile one at 2.3x or more. 2.0 keeps a margin; it saves most of the restarts' time.
+RESTART_START_RATIO = 2.0
+
 #: Limbs that get restarts when they fit badly: (name, joints of the chain, root first).
 LIMB_CHAINS = (
     ("left arm", ("ShoulderLeft", "ElbowLeft", "WristLeft")),
@@ -326,8 +337,9 @@ def _restart_limbs(model, state: _State, init_pose, data, data_tree, energy,
     Data points farther than 3 cm from the visible model are grouped into connected
     clusters (3 cm links); for each of the largest clusters (at least
     ``limb_unexplained`` points), every limb that can reach it is restarted with its
-    end joint (wrist, ankle) moved by position fit to the cluster's far end, fitted
-    briefly, and kept only if E drops. E never increases.
+    end joint (wrist, ankle) moved by position fit to the cluster's far end; those
+    starting within ``RESTART_START_RATIO`` of the current RMSE are fitted briefly, and
+    kept only if E drops. E never increases.
     """
     from scipy.sparse import coo_matrix
     from scipy.sparse.csgraph import connected_components
@@ -348,6 +360,7 @@ def _restart_limbs(model, state: _State, init_pose, data, data_tree, energy,
         points = far[labels == cluster]
         joints, _ = sk.forward_kinematics(rest_joints, state.pose)
         best, best_name = state, None
+        starts = []
         for name, chain in LIMB_CHAINS:
             ids = [sk.JOINT_INDEX[n] for n in chain]
             root = joints[ids[0]]
@@ -360,9 +373,14 @@ def _restart_limbs(model, state: _State, init_pose, data, data_tree, energy,
             reachable = dist <= reach
             target[ids[2]] = points[reachable][np.argmax(dist[reachable])]
             start = pose_from_joints(rest_joints, target, iterations=30)
-            trial, _, _ = _iterate(model, _State(start, *energy(start)), init_pose, data, data_tree,
-                                   energy, settings, settings.sigma_end * 2.0,
-                                   settings.restart_iterations, [])
+            starts.append((name, _State(start, *energy(start))))
+        # only starts within RESTART_START_RATIO of the current RMSE are fitted further
+        # (a few brief iterations cannot bring a worse one below the current fit)
+        for name, start_state in sorted(starts, key=lambda item: item[1].energy):
+            if start_state.energy > RESTART_START_RATIO ** 2 * state.energy:
+                break
+            trial, _, _ = _iterate(model, start_state, init_pose, data, data_tree, energy, settings,
+                                   settings.sigma_end * 2.0, settings.restart_iterations, [])
             if trial.energy < best.energy:
                 best, best_name = trial, name
         if best_name is not None:
