@@ -16,8 +16,19 @@ bone-heat weights (isolates the fit). ``--rig pipeline``: reconstruct_body + bui
 from the capture, as ``fit`` does. Captures are written once into ``--cache`` and
 reused. ``--profile`` adds a cProfile summary of where a frame's time goes.
 
+``--library DIR`` (the body library, e.g. /work/shared/bodies): instead of the synthetic
+subjects, each library body (``--only``) is captured (``--turntable`` 16, ``--poses`` 14,
+default room, Kinect v2, seed 1; cached in ``--cache``), reconstructed and rigged once by
+the whole pipeline, and its pose frames fitted with the current FitSettings: per body the
+rig's rest-joint error, tracker and fit MPJPE, frames better than the tracker, median
+seconds a frame, per pose; then per joint and the calibration / held-out (dev_teen,
+dev_m_elder) summaries. ``--rig true`` there: the reconstruction rigged with the library's
+TRUE rest joints (bone-heat weights), which separates the fit's own error from the rig's.
+
 Usage: .venv/bin/python bench/bench_fit.py [--rig true|pipeline] [--subjects thin_male,...]
        [--solvers articulated,paper] [--correspondences cpd,nearest] [--profile]
+       .venv/bin/python bench/bench_fit.py --library /work/shared/bodies [--rig true]
+       [--only dev_teen,...] [--frames]
 The machine is shared: wall times are noisy, CPU (process) times less so.
 """
 from __future__ import annotations
@@ -140,6 +151,7 @@ def run_mode(capture, truth, rig, background, fit: FitSettings):
             worst = int(np.argmax(per_joint))
             row.update(start=mpjpe_mm(result.init_joints, true), fit=mpjpe_mm(result.joints, true),
                        worst=f"{sk.JOINT_NAMES[worst]} {per_joint[worst]:.0f}", per_joint=per_joint,
+                       offset=result.joints - true,
                        rmse=result.rmse, rmse_init=result.rmse_init,
                        iterations=result.iterations, fit_seconds=result.seconds,
                        notes=entry.notes)
@@ -225,8 +237,83 @@ def _code_version() -> str:
     return head.strip() + (f", modified: {' '.join(changed)}" if changed else ", clean core/")
 
 
+LIBRARY_HELD_OUT = ("dev_teen", "dev_m_elder")     # held out of every calibration
+
+
+def library_case(bodies: Path, name: str, cache: Path, turntable: int, poses: int,
+                 true_joints: bool):
+    """(capture, truth, rig) of a library body: the capture written and the whole
+    pipeline run once (its results folder is the rig), cached; ``true_joints``: the same
+    reconstruction rigged with the library's true rest joints instead."""
+    from depth_pose.core.pipeline import PipelineSettings, run_pipeline
+    from depth_pose.core.rig import Rig, compute_weights
+    from depth_pose.core.rigfolder import read_rig_folder
+
+    cap = cache / f"library_{name}_tt{turntable}_p{poses}" / "capture"
+    if not (cap / "intrinsics.json").is_file():
+        cap.parent.mkdir(parents=True, exist_ok=True)
+        synth.write_synthetic_capture(cap, seed=1, turntable_frames=turntable, pose_frames=poses,
+                                      body=bodies / f"{name}.npz", overwrite=True)
+    out = cap.with_name("results")
+    if not (out / "rig.json").is_file():
+        run_pipeline(cap, out, PipelineSettings(write_completed=False), overwrite=True)
+    capture, truth = open_capture(cap), synth.read_truth(cap)
+    rig = read_rig_folder(out).rig            # as the pipeline built it (turntable frame 0)
+    if true_joints:
+        j = np.asarray(truth.rest_joints, np.float64)
+        rig = Rig(rig.rest_vertices, rig.faces, j, compute_weights(rig.rest_vertices, rig.faces, j),
+                  up=rig.up, front=rig.front)
+    return capture, truth, rig
+
+
+def library_main(args):
+    """The --library mode (see the module docstring)."""
+    from depth_pose.core.pipeline import pose_background
+
+    names = [p.stem for p in sorted(args.library.glob("*.npz"))]
+    if args.only:
+        names = [n for n in names if n in args.only.split(",")]
+    fit = FitSettings()
+    print(f"code: {_code_version()}; rig: {'true rest joints' if args.rig == 'true' else 'pipeline'}; "
+          f"{fit}")
+    print(f"{'body':22}{'rest':>6}{'tracker':>8}{'fit':>6}{'max':>6}{'better':>8}{'s/frame':>8}")
+    rows = []
+    for name in names:
+        capture, truth, rig = library_case(args.library, name, args.cache, args.turntable,
+                                           args.poses, args.rig == "true")
+        body_rows = run_mode(capture, truth, rig, pose_background(capture), fit)
+        for r in body_rows:
+            r["body"] = name
+        rows += body_rows
+        f = np.array([r.get("fit", np.nan) for r in body_rows])
+        t = np.array([r["tracker"] for r in body_rows])
+        tag = "*" if name in LIBRARY_HELD_OUT else ""
+        print(f"{name + tag:22}{mpjpe_mm(rig.rest_joints, truth.rest_joints):6.1f}{np.nanmean(t):8.1f}"
+              f"{np.nanmean(f):6.1f}{np.nanmax(f):6.1f}{int(np.sum(f < t)):4d}/{len(f):<3d}"
+              f"{np.median([r['seconds'] for r in body_rows]):8.3f}")
+        print("    " + " ".join(f"{r['name']} {r.get('fit', np.nan):.0f}" for r in body_rows))
+        if args.frames:
+            print_frames(body_rows)
+    ok = [r for r in rows if "per_joint" in r]
+    print("\nper joint (mm, mean over frames): " + " ".join(
+        f"{n} {e:.0f}" for n, e in zip(sk.JOINT_NAMES, np.mean([r["per_joint"] for r in ok], axis=0))))
+    offset = 1000 * np.mean([r["offset"] for r in ok], axis=(0, 1))
+    print(f"mean signed offset fit - truth (mm, camera x, y down, z): {np.round(offset, 1)}")
+    for label, sel in (("calibration bodies", [r for r in ok if r["body"] not in LIBRARY_HELD_OUT]),
+                       ("held-out bodies", [r for r in ok if r["body"] in LIBRARY_HELD_OUT])):
+        if sel:
+            f = np.array([r["fit"] for r in sel])
+            t = np.array([r["tracker"] for r in sel])
+            print(f"{label:20} MPJPE tracker {t.mean():.1f} -> fit {f.mean():.1f} mm (median "
+                  f"{np.median(f):.1f}, max {f.max():.1f}), better than the tracker "
+                  f"{int(np.sum(f < t))}/{len(f)}, median {np.median([r['seconds'] for r in sel]):.3f} s a frame")
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--library", type=Path, default=None,
+                    help="the body library folder: fit its bodies instead (see above)")
+    ap.add_argument("--only", default="", help="--library: comma-separated body names")
     ap.add_argument("--rig", choices=("true", "pipeline"), default="true")
     ap.add_argument("--subjects", default=",".join(SUBJECTS))
     ap.add_argument("--solvers", default="articulated,paper")
@@ -238,6 +325,13 @@ def main():
     ap.add_argument("--profile", action="store_true", help="cProfile summary per subject/mode")
     args = ap.parse_args()
     from depth_pose.core.clean import fit_background
+
+    if args.library is not None:
+        if args.turntable == 36 and args.poses == 10:      # the synthetic subjects' defaults
+            args.turntable, args.poses = 16, 14
+        args.cache.mkdir(parents=True, exist_ok=True)
+        library_main(args)
+        return
 
     args.cache.mkdir(parents=True, exist_ok=True)
     print(f"code: {_code_version()}")
