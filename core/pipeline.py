@@ -139,12 +139,14 @@ def write_model(results: ResultsFolder, rig, source: str = "") -> None:
 
 
 def pose_background(capture: Capture, messages: list[str] | None = None, count: int = 3):
-    """Floor and wall planes for the pose frames (static camera), from the first
-    ``count`` pose frames that can be read; unreadable ones are skipped (their own
-    entries report the problem later)."""
-    from .clean import NO_BACKGROUND, fit_background
+    """Floor and wall planes, depth noise and static background for the pose frames
+    (static camera), from the first ``count`` pose frames that can be read (unreadable
+    ones are skipped: their own entries report the problem later); the first tracker
+    skeleton's vertical, if any, tells the floor."""
+    from .clean import NO_BACKGROUND, fit_background, skeleton_up
 
     depths = []
+    up = None                       # the tracker's vertical finds the floor in any tilt
     for frame in capture.poses:
         try:
             depth = capture.depth(frame)
@@ -152,13 +154,15 @@ def pose_background(capture: Capture, messages: list[str] | None = None, count: 
             continue
         if (depth > 0).any():
             depths.append(depth)
+            if up is None:
+                up = skeleton_up(_frame_tracker(capture, frame)[0])
         if len(depths) == count:
             break
     if not depths:
         if messages is not None:
             messages.append("no readable pose frame to find the floor and walls in")
         return NO_BACKGROUND
-    return fit_background(depths, capture.intrinsics)
+    return fit_background(depths, capture.intrinsics, up=up)
 
 
 def _standard_pose_skeleton(capture: Capture, messages: list[str]) -> np.ndarray | None:
@@ -185,7 +189,7 @@ def fit_sequence(capture: Capture, rig, background, settings: PipelineSettings,
     poses are then filtered over time (core.temporal) and their entries rewritten.
     Returns one FrameFit (or None) per frame.
     """
-    from .clean import CleanSettings, clean_frame
+    from .clean import CleanSettings, NoPersonError, clean_frame, is_plausible_person
 
     model = FitModel(rig, settings.fit)
     fits: list[FrameFit | None] = []
@@ -210,6 +214,11 @@ def fit_sequence(capture: Capture, rig, background, settings: PipelineSettings,
                 prior_centre = np.nanmean(hint, axis=0)
             cleaned = clean_frame(depth, capture.intrinsics, background, CleanSettings(),
                                   prior=prior_centre, skeleton=hint, surface=False)
+            # never fit a wall: the data points themselves must be person-like
+            person, why = is_plausible_person(cleaned.points, background.floor_plane,
+                                              background.noise, cleaned.touches_border)
+            if not person:
+                raise NoPersonError(f"{depth_rel}: {why}")
             start = choose_start(model, cleaned.points, capture.intrinsics, tracker_joints,
                                  previous.pose if previous is not None else None, settings.fit)
             result = fit_frame(model, cleaned.points, start.pose, capture.intrinsics, settings.fit,

@@ -377,11 +377,13 @@ def test_library_truth_joints_are_the_librarys(lib_capture):
     its other poses, each moved rigidly (to 0.01 mm); poses are None; feet on the floor."""
     _, truth = lib_capture
     with np.load(TEEN) as z:
-        LV, LJ, names = z["vertices"].astype(float), z["joints"].astype(float), list(z["pose_names"])
+        LV, LJ = z["vertices"].astype(float), z["joints"].astype(float)
+        names = list(z["pose_names"])
     R, t, err = _rigid_fit(LJ[0], truth.rest_joints)
     assert err < 1e-5
     assert np.abs(LV[0] @ R.T + t - truth.rest_vertices).max() < 1e-5
-    assert truth.info["body"]["source"] == "library" and truth.params.height == pytest.approx(1.641, abs=0.002)
+    assert truth.info["body"]["source"] == "library"
+    assert truth.params.height == pytest.approx(1.641, abs=0.002)
     n, d = truth.floor_plane[:3], truth.floor_plane[3]
     for i in range(LIB_POSES):
         k = 1 + i % (len(names) - 1)
@@ -401,7 +403,8 @@ def test_library_truth_joints_are_the_librarys(lib_capture):
 def test_rooms_render_their_props_and_keep_the_subject_visible(room_truths):
     """Each preset's props are seen with their labels; the subject is at least 85% unoccluded
     (pixels where it is the nearest surface / pixels its own cast covers)."""
-    want = {"corridor": ["wall", "floor"], "living": ["wall", "curtain", "shelf", "door", "door_frame"],
+    want = {"corridor": ["wall", "floor"],
+            "living": ["wall", "curtain", "shelf", "door", "door_frame"],
             "clutter": ["box", "bag", "chair"], "two_people": ["person", "box"], "random": ["wall"]}
     for room, (cap, truth) in room_truths.items():
         assert truth.info["room"] == room
@@ -416,7 +419,7 @@ def test_rooms_render_their_props_and_keep_the_subject_visible(room_truths):
     assert len(walls) == 3 and 12 <= abs(walls[0]["yaw_deg"]) <= 30   # back wall turned
     assert all(4 <= abs(w["angle_deg"]) <= 15 for w in walls[1:])       # side walls off-axis
     lab = room_truths["living"][1].label("turntable", 0)
-    assert (lab[:, [0, -1]] == LABELS["curtain"]).any()                  # the curtain reaches a border
+    assert (lab[:, [0, -1]] == LABELS["curtain"]).any()          # the curtain reaches a border
 
 
 def test_clutter_touches_the_feet_and_the_chair_is_near(room_truths):
@@ -446,8 +449,10 @@ def test_two_people_tracker_on_the_subject(room_truths):
     cap, truth = room_truths["two_people"]
     capture = cp.open_capture(cap)
     other = [o for o in truth.info["objects"] if o["name"] == "person"][0]
-    other_centre = np.asarray(other["bounds_centre"]) @ np.asarray(truth.info["camera"]["camera_to_level"])
-    for frames, joints in ((capture.turntable[:1], truth.turntable_joints), (capture.poses, truth.pose_joints)):
+    R_cw = np.asarray(truth.info["camera"]["camera_to_level"])
+    other_centre = np.asarray(other["bounds_centre"]) @ R_cw          # world -> camera
+    for frames, joints in ((capture.turntable[:1], truth.turntable_joints),
+                           (capture.poses, truth.pose_joints)):
         for f in frames:
             kin = capture.skeleton(f).joints
             assert np.linalg.norm(kin - joints[f.index], axis=1).mean() < 0.09
@@ -459,13 +464,15 @@ def test_two_people_tracker_on_the_subject(room_truths):
 def test_tilted_and_low_camera_floor_plane(tmp_path, height, tilt, roll):
     """The truth floor plane is the rendered floor: a plane fitted to the floor-labelled
     pixels of the clean depth is within 0.5 deg and 5 mm of it."""
-    cap, tr = synth.write_synthetic_capture(tmp_path / "c", seed=5, turntable_frames=1, pose_frames=1,
+    cap, tr = synth.write_synthetic_capture(tmp_path / "c", seed=5, turntable_frames=1,
+                                            pose_frames=1,
                                             body=TEEN, camera_height=height, camera_tilt=tilt,
                                             camera_roll=roll, noise=None)
     truth = synth.read_truth(tr)
     assert truth.info["camera"]["pitch_down_deg"] == tilt
     intr = truth.intrinsics
-    clean = np.asarray(Image.open(tr / "poses" / "depth_clean_0000.png"), np.float64) * intr.depth_scale
+    clean = np.asarray(Image.open(tr / "poses" / "depth_clean_0000.png"),
+                       np.float64) * intr.depth_scale
     lab = truth.label("poses", 0)
     P = intr.back_project(np.where(lab == LABELS["floor"], clean, 0))
     assert len(P) > 5000
@@ -533,7 +540,8 @@ def test_kinect_v1_capture_has_its_intrinsics_quantisation_and_shadows(tmp_path)
 
 
 def test_new_options_deterministic_and_checked(tmp_path):
-    kw = dict(seed=4, turntable_frames=1, pose_frames=1, body=TEEN, room="random", sensor="kinect_v1")
+    kw = dict(seed=4, turntable_frames=1, pose_frames=1, body=TEEN, room="random",
+              sensor="kinect_v1")
     a, _ = synth.write_synthetic_capture(tmp_path / "a", **kw)
     b, _ = synth.write_synthetic_capture(tmp_path / "b", **kw)
     for f in sorted(p.relative_to(a) for p in a.rglob("*") if p.is_file()):
@@ -544,3 +552,57 @@ def test_new_options_deterministic_and_checked(tmp_path):
         synth.write_synthetic_capture(tmp_path / "c", body=TEEN, height=1.7)
     with pytest.raises(DepthPoseError, match="not found"):
         synth.write_synthetic_capture(tmp_path / "c", body=tmp_path / "none.npz")
+
+
+def test_child_body_has_child_proportions():
+    """1.05 m: closed, one piece, stature to 1 cm, joints 5 mm inside; hips lower
+    (sitting-height ratio ~0.56 vs the adult 0.52: hip joint under 0.47 of stature, the
+    generator's adults 0.507) and a larger head (top of head to neck base > 0.2 of stature,
+    adults ~0.185)."""
+    import open3d as o3d
+
+    b = synth.synthetic_body(seed=1, height=1.05)
+    n = b.camera.up()
+    h = b.vertices @ n + b.camera.height
+    jh = b.joints @ n + b.camera.height
+    assert abs(h.max() - h.min() - 1.05) < 0.01
+    mesh = o3d.geometry.TriangleMesh(o3d.utility.Vector3dVector(b.vertices),
+                                     o3d.utility.Vector3iVector(b.faces))
+    assert mesh.is_edge_manifold(allow_boundary_edges=False)
+    assert len(mesh.cluster_connected_triangles()[1]) == 1
+    sd = _o3d_scene(b.vertices, b.faces).compute_signed_distance(
+        o3d.core.Tensor(b.joints.astype(np.float32))).numpy()
+    assert sd.max() < -0.005
+    J = sk.JOINT_INDEX
+    assert jh[J["HipLeft"]] / 1.05 < 0.47
+    assert (1.05 - jh[J["ShoulderCenter"]]) / 1.05 > 0.2
+
+
+def test_cli_synth_with_the_new_options(tmp_path):
+    from depth_pose import cli
+
+    out = tmp_path / "cli"
+    rc = cli.main(["synth", str(out), "--body", str(TEEN), "--room", "clutter", "--sensor",
+                   "azure_nfov", "--low-camera", "--no-noise", "--no-sway",
+                   "--turntable-frames", "1", "--pose-frames", "1", "--seed", "2"])
+    assert rc == 0
+    info = json.loads((tmp_path / "cli.truth" / "truth.json").read_text())
+    assert info["camera"]["height_m"] == 0.4 and info["camera"]["pitch_down_deg"] == -8.0
+    assert info["sensor"] == "azure_nfov" and info["room"] == "clutter" and info["noise"] is None
+    assert info["turntable"]["sway_deg"] == 0.0 and info["body"]["name"] == "dev_teen"
+    assert cp.open_capture(out).intrinsics == synth_scene.AZURE_NFOV
+
+
+def test_kinect_v1_depth_steps_match_the_real_kinect_v1_frame():
+    """The disparity quantisation (f b = 525 px * 7.5 cm, 1/8 px; from the sensor's
+    published numbers, not fitted) gives the depth steps of the real Kinect v1 frame in
+    tests/data/five_people to 10% at 2, 3 and 4 m (measured 13 / 28 / 49 mm there)."""
+    d = np.asarray(Image.open(Path(__file__).parent / "data" / "five_people" / "depth_mm.png"),
+                   np.float64)
+    s = SENSORS["kinect_v1"]
+    for z in (2.0, 3.0, 4.0):
+        v = np.unique(d[(d >= z * 1000) & (d < z * 1000 + 200)])
+        real = np.median(np.diff(v)) / 1000
+        levels = s.noise.depth_levels(s.intrinsics.fx, z - 0.2, z + 0.2)
+        model = np.diff(levels)[np.searchsorted(levels, z)]
+        assert abs(real / model - 1) < 0.1, (z, real, model)
