@@ -170,10 +170,11 @@ def library_fit(library_capture, library_truth, tmp_path_factory):
 
 def test_fit_on_a_held_out_library_body(library_fit):
     # dev_teen (held out of every calibration), 7 pose frames, anny's own skinning (not
-    # the rig's 18-bone LBS), a biased noisy tracker with gross limb errors. Measured:
-    # per frame 21, 17, 22 (squat), 16, 22, 17, 19 mm, mean 19.2 (the rig's rest joints
-    # alone are 13.5 mm off); before the limb restarts the squat ended in a wrong minimum
-    # at 60 mm (mean 24.6). Bars: the mean within about 3 mm of that, no frame above 30.
+    # the rig's 18-bone LBS), a biased noisy tracker with gross limb errors. Measured
+    # (main of 15:40, its reconstruction): per frame 16, 19, 25 (squat), 17, 25, 18, 20 mm,
+    # mean 19.9; with the reconstruction of 15:15 (rest joints 13.5 mm off) 19.2, and
+    # before the limb restarts the squat ended in a wrong minimum at 60 mm (mean 24.6).
+    # Bars: the mean within about 2 mm of that, no frame above 30 (the wrong minimum).
     fitted = np.array([r[1] for r in library_fit])
     assert np.isfinite(fitted).all(), library_fit
     assert fitted.mean() < 22.0, library_fit
@@ -181,7 +182,7 @@ def test_fit_on_a_held_out_library_body(library_fit):
 
 
 def test_every_library_frame_beats_its_tracker(library_fit):
-    # measured: tracker 32-69 mm per frame, fit 16-22 mm; each frame must end closer to
+    # measured: tracker 32-69 mm per frame, fit 16-25 mm; each frame must end closer to
     # the truth than the tracker's skeleton it started from
     for name, fitted, tracker in library_fit:
         assert fitted < tracker, f"{name}: fit {fitted:.1f} mm, tracker {tracker:.1f} mm"
