@@ -63,7 +63,8 @@ class FitSettings:
     # ... clusters of at least this many data points (data_spacing voxels): about a
     # forearm's visible side, 8 cm x 25 cm at 2 cm spacing. Every restart kept on the
     # calibration bodies had 58-168; 25 gave the same MPJPE at 1.76x the fit's CPU
-    # time a frame (residue of the modelling gap triggers futile restarts), 50: 1.3x.
+    # time a frame (residue of the modelling gap triggers futile restarts), 50: 1.3x;
+    # with RESTART_START_RATIO 1.24x (fit_frame CPU; 1.15x with cleaning and start).
     limb_unexplained: int = 50
     max_limb_restarts: int = 2             # ... the largest this many clusters
     restart_iterations: int = 4
