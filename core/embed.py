@@ -222,15 +222,17 @@ class _Trace:
 
 
 def _trace_limb(m: "_Mesh", tip: np.ndarray, toward: np.ndarray,
-                step: float, max_area: float, max_jump: float) -> _Trace:
+                step: float, max_area: float, max_jump: float, skip: float = 0.0) -> _Trace:
     """Walk from an extremity ``tip`` (3,) toward ``toward`` (3,), cutting the limb
     across its current direction every ``step`` m, until the loop merges with the trunk
-    (area over ``max_area`` m^2) or jumps more than ``max_jump`` m from the last one."""
+    (area over ``max_area`` m^2) or jumps more than ``max_jump`` m from the last one.
+    ``skip`` m: start that far from the tip (past a hand the cuts cannot read); the
+    parameters t stay measured from the tip."""
     direction = (toward - tip) / np.linalg.norm(toward - tip)
     length = float(np.linalg.norm(toward - tip))
     ts, cs, rs, ps, ns = [], [], [], [], []
-    centre = tip + step * direction
-    t = step
+    centre = tip + (skip + step) * direction
+    t = skip + step
     while t < length:
         c = _nearest_contour(m.cut(centre, direction), centre, max_jump)
         if c is None or c.area > max_area:
@@ -645,13 +647,25 @@ def _foot_outline(m, H, ankle):
     return mean + s.min() * axis, axis, float(np.ptp(s)), float(np.ptp(w))
 
 
+#: The arm trace must reach this many steps (0.004 H each: 0.16 H, past the elbow) from
+#: the finger tip to be used; it starts at the tip, else this far up the arm (fractions
+#: of H: up to about half a hand's length, Drillis-Contini's hand is 0.108 H), since a
+#: reconstruction can fuse the fingers into a blob whose cross-sections are open loops.
+ARM_TRACE_MIN_STEPS = 40
+ARM_TRACE_SKIPS = (0.0, 0.02, 0.04, 0.06)
+
+
 def _arm_trace(m, H, s):
     """Cross-section trace of one arm from the finger tip, and where the upper arm's
     axis leaves the shoulder; None if the arm cannot be followed (touching the body)."""
     tip = m.v[np.argmax(s * m.v[:, 0])]
     toward = np.array([s * 0.10 * H, 0.80 * H, 0.0])
-    tr = _trace_limb(m, tip, toward, 0.004 * H, 0.015 * H ** 2, 0.03 * H)
-    if len(tr.t) < 40:
+    step = 0.004 * H
+    for skip in ARM_TRACE_SKIPS:        # a reconstructed hand can be a blob the cuts lose
+        tr = _trace_limb(m, tip, toward, step, 0.015 * H ** 2, 0.03 * H, skip=skip * H)
+        if len(tr.t) and tr.t[-1] >= ARM_TRACE_MIN_STEPS * step:
+            break
+    else:
         return None
     end = tr.t[-1]
     upper = (tr.t > end - 0.10 * H) & (tr.t < end - 0.01 * H)
