@@ -134,9 +134,9 @@ def test_cli_command_registered_and_runs(bpy, addon, tmp_path, capsys):
                         np.full((12, 16), 2.0), intr)
     assert cli.execute(("check", str(tmp_path / "c"))) == 0
     assert "poses: 1 frames" in capsys.readouterr().out
-    with pytest.raises(SystemExit) as info:                  # Blender makes this exit code 2
+    with pytest.raises(SystemExit) as info:                  # Blender makes this the exit code
         cli.execute(["--bogus"])
-    assert info.value.code == 2
+    assert info.value.code == cli.EXIT_STOPPED
 
 
 def test_cli_command_unregisters_with_the_addon(bpy, addon):
