@@ -25,7 +25,7 @@ root = Path(sys.argv[1])
 rep = root / "example" / "results" / "report"
 docs = root / "docs" / "report"
 docs.mkdir(parents=True, exist_ok=True)
-# the squat (pose 5), drawn by evaluate and by inspect, and the RMSE plot
+# pose 5 (walk_step in the built-in example), drawn by evaluate and by inspect, and the RMSE plot
 for src, name in ((rep / "frames" / "pose_0004.png", "overlay_pose5.png"),
                   (rep / "rmse_per_pose.png", "rmse_per_pose.png"),
                   (root / "example" / "inspect" / "poses_0004.png", "inspect_pose5.png")):
