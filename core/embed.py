@@ -512,10 +512,25 @@ def _loop_row(c: Contour | None, band: float) -> list[float]:
     if c is None:
         return [np.nan] * 9
     p = c.points
-    near = p[np.abs(p[:, 0]) < band]
-    back, front = (near[:, 2].min(), near[:, 2].max()) if len(near) else (np.nan, np.nan)
+    # the loop's back and front where it crosses the midline, each from its own half of the
+    # loop (behind / in front of the centroid): on a symmetric mesh a cut can leave one
+    # half without a segment midpoint within the band, which must not make back = front
+    behind = p[:, 2] < c.centroid[2]
+    back = _midline_z(p[behind], band, np.min)
+    front = _midline_z(p[~behind], band, np.max)
     return [c.area, c.centroid[0], c.centroid[2], p[:, 0].min(), p[:, 0].max(),
             p[:, 2].min(), p[:, 2].max(), back, front]
+
+
+def _midline_z(points: np.ndarray, band: float, pick) -> float:
+    """z (m) where one half of a loop (points (K, 3)) crosses x = 0: ``pick`` (min or max)
+    of the points within ``band`` of the midline, else the mean of the two nearest it."""
+    if not len(points):
+        return np.nan
+    near = points[np.abs(points[:, 0]) < band]
+    if len(near):
+        return float(pick(near[:, 2]))
+    return float(points[np.argsort(np.abs(points[:, 0]))[:2], 2].mean())
 
 
 def _measure(m: "_Mesh", H: float, notes: list, report: dict,

@@ -307,3 +307,17 @@ def test_library_known_axes_any_orientation():
     assert np.abs(res.joints - ((base - c) @ turned.T + c)).max() < 0.002
     with pytest.raises(DepthPoseError, match="front"):
         embed_skeleton(v, f, up=np.array([0, -1.0, 0]), front=np.array([0, 1.0, 0]))
+
+
+@pytest.mark.parametrize("name", ["dev_teen", "dev_m_elder"])
+def test_held_out_library_body_with_exact_axes(name):
+    """``rig MESH --up +z --front -y`` gives the embedding the mesh's exact axes; on a
+    symmetric mesh a midline cut may then hold no segment midpoint on one half of the
+    loop, which once set the trunk's back equal to its front (dev_m_short_heavy's Spine
+    132 mm off). The held-out bodies with exact axes meet the same bar."""
+    v, f, truth = library(name)
+    res = embed_skeleton(v, f, up=np.array([0, -1.0, 0]), front=np.array([0, 0, -1.0]))
+    e = np.linalg.norm(res.joints - truth, axis=1)
+    worst = _report(f"{name} exact axes", e)
+    assert e.mean() <= LIB_MEAN_BAR
+    assert e.max() <= LIB_MAX_BAR, worst
