@@ -295,6 +295,7 @@ def _cmd_rig(args) -> int:
 
 def _add_synth_parser(sub) -> None:
     """The ``synth`` sub-command (synthetic captures with ground truth)."""
+    from .core.synth_motion import MOTIONS
     from .core.synth_rooms import ROOMS
     from .core.synth_scene import SENSORS
 
@@ -332,6 +333,11 @@ def _add_synth_parser(sub) -> None:
     synth.add_argument("--no-sway", action="store_true",
                        help="turn the subject rigidly (no arm and head sway)")
     synth.add_argument("--no-noise", action="store_true", help="write noise-free depth")
+    synth.add_argument("--motion", choices=MOTIONS, metavar="NAME",
+                       help="pose frames as a depth video of this motion at 30 fps, one of "
+                            f"{', '.join(MOTIONS)} (generated bodies; default: still poses)")
+    synth.add_argument("--motion-frames", type=int, default=60, metavar="N",
+                       help="frames of the --motion video (default 60, 2 s)")
     synth.add_argument("--overwrite", action="store_true", help="replace OUT and OUT.truth")
     synth.set_defaults(run=_cmd_synth)
 
@@ -344,9 +350,11 @@ def _cmd_synth(args) -> int:
         cam_h = 0.4 if cam_h is None else cam_h
         cam_t = -8.0 if cam_t is None else cam_t
     kwargs = {} if args.no_noise is False else {"noise": None}
+    if args.motion is not None:
+        kwargs["motion"] = args.motion
     capture, truth = synth.write_synthetic_capture(
         args.out, seed=args.seed, turntable_frames=args.turntable_frames,
-        pose_frames=args.pose_frames, height=args.height, build=args.build, sex=args.sex,
+        pose_frames=args.motion_frames if args.motion is not None else args.pose_frames, height=args.height, build=args.build, sex=args.sex,
         overwrite=args.overwrite, body=args.body, room=args.room, sensor=args.sensor,
         camera_height=cam_h, camera_tilt=cam_t, camera_roll=args.camera_roll,
         sway_deg=0.0 if args.no_sway else 1.0, **kwargs)

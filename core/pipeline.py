@@ -37,7 +37,7 @@ class PipelineSettings:
     fit: FitSettings = field(default_factory=FitSettings)
     weights: str = "bone_heat"          # or "joint_contour"
     max_influences: int = 4
-    smooth: float = 0.0                 # temporal filter strength (frames); 0 = off
+    smooth: float = 0.0                 # motion cleaning cut-off (Hz, e.g. 5); 0 = off
     write_completed: bool = True
 
 
@@ -265,8 +265,9 @@ def fit_sequence(capture: Capture, rig, background, settings: PipelineSettings,
     OUT/fit_state.json, then its results.json entry); a frame that fails keeps an entry
     with ``error`` and the run goes on. ``done``: frame number -> FrameResult of frames
     an interrupted run fitted (``state`` holds their poses): they are kept as they are
-    and warm-start the next frame as they did. With ``settings.smooth`` > 0 the fitted
-    poses are then filtered over time (core.temporal) and their entries rewritten.
+    and warm-start the next frame as they did. With ``settings.smooth`` > 0 (a cut-off in
+    Hz) the fitted motion is then cleaned (core.temporal.clean_motion, guarded by the
+    data: _smooth_sequence) and the entries rewritten.
     Returns one FrameFit (or None) per frame.
     """
     from .clean import CleanSettings, NoPersonError, clean_frame, is_plausible_person
@@ -348,14 +349,26 @@ def fit_sequence(capture: Capture, rig, background, settings: PipelineSettings,
     return fits
 
 
+#: A filtered frame may fit its depth data this much worse (relative RMSE) at most;
+#: beyond it the pose steps back toward the frame's own fit (halfway, then a quarter,
+#: then the fit itself): the filter removes jitter, never data. Measured on calibration
+#: videos (bench/bench_motion.py reach seed 101, twist seed 102, true rig, 5 Hz): the
+#: spline changes a frame's RMSE by -2.8% .. +5.7% (median +0.3-0.4%); 3% steps back
+#: 3-4 frames in 60 and keeps 80% of the acceleration gain (1.7 -> 0.4 mm/frame^2).
+SMOOTH_RMSE_SLACK = 0.03
+
+
 def _smooth_sequence(model, capture, fits, frame_data, records, settings, results):
-    """Filter each run of consecutive fitted frames over time; re-score and rewrite them."""
+    """Clean the motion of each run of consecutive fitted frames (core.temporal.clean_motion,
+    cut-off ``settings.smooth`` Hz at the capture's frame rate), guarded by the data
+    (SMOOTH_RMSE_SLACK); re-score and rewrite the frames."""
     from dataclasses import replace as dc_replace
 
     from .fit import _energy, voxel_sample
-    from .temporal import smooth_poses
+    from .temporal import clean_motion
 
     rest = model.rig.rest_joints
+    fps = float(getattr(capture.intrinsics, "fps", 30.0) or 30.0)
     out = list(fits)
     runs, run = [], []
     for k, f in enumerate(fits + [None]):
@@ -365,26 +378,47 @@ def _smooth_sequence(model, capture, fits, frame_data, records, settings, result
             runs.append(run)
             run = []
     for run in runs:
-        smoothed = smooth_poses([fits[k].pose for k in run], settings.smooth,
+        smoothed = clean_motion([fits[k].pose for k in run], settings.smooth, fps,
                                 np.array([fits[k].rmse for k in run]))
         for k, pose in zip(run, smoothed):
             points, depth = frame_data[k]
             data = points[voxel_sample(points, settings.fit.data_spacing)]
-            e = _energy(model, sk.skinning_transforms(rest, pose), data, capture.intrinsics,
-                        settings.fit, None, depth)[0]
-            joints, _ = sk.forward_kinematics(rest, pose)
-            # the fit's own energies stay as they were (never increasing); the entry
-            # reports the filtered pose's RMSE
-            out[k] = dc_replace(fits[k], pose=pose, joints=joints)
-            records[k] = dc_replace(records[k], joints=joints, rmse_m=float(np.sqrt(e)),
-                                    notes=records[k].notes + (
-                                        f"temporally filtered (sigma {settings.smooth:g} frames)",))
+
+            def rmse_of(p):
+                return float(np.sqrt(_energy(model, sk.skinning_transforms(rest, p), data,
+                                             capture.intrinsics, settings.fit, None, depth)[0]))
+
+            own = rmse_of(fits[k].pose)
+            chosen, rmse, note = pose, rmse_of(pose), f"motion cleaned ({settings.smooth:g} Hz)"
+            for t in (0.5, 0.25, 0.0):                # toward the fit while it loses data
+                if rmse <= own * (1 + SMOOTH_RMSE_SLACK):
+                    break
+                chosen = _blend_pose(fits[k].pose, pose, t)
+                rmse = rmse_of(chosen) if t > 0 else own
+                note = f"motion cleaned ({settings.smooth:g} Hz), {t:g} of the filter's step " \
+                       "kept (the data fitted worse)"
+            joints, _ = sk.forward_kinematics(rest, chosen)
+            # the fit's own energies stay as they were; the entry reports the cleaned
+            # pose's RMSE
+            out[k] = dc_replace(fits[k], pose=chosen, joints=joints)
+            records[k] = dc_replace(records[k], joints=joints, rmse_m=rmse,
+                                    notes=records[k].notes + (note,))
             if results is not None:
                 results.add_frame(records[k])
                 if settings.write_completed:
                     results.write_completed(records[k].frame, completed_body(model.rig, out[k]),
                                             model.rig.faces)
     return out
+
+
+def _blend_pose(a: sk.Pose, b: sk.Pose, t: float) -> sk.Pose:
+    """The pose a fraction t of the way from a to b (per joint slerp, linear translation)."""
+    from scipy.spatial.transform import Rotation
+
+    ra, rb = Rotation.from_matrix(a.rotations), Rotation.from_matrix(b.rotations)
+    step = Rotation.from_rotvec((ra.inv() * rb).as_rotvec() * t)
+    return sk.Pose((ra * step).as_matrix(),
+                   (1 - t) * a.root_translation + t * b.root_translation)
 
 
 def _stored_fit(entry: FrameResult, pose: sk.Pose) -> FrameFit:

@@ -446,7 +446,8 @@ def write_synthetic_capture(out, seed: int = 0, turntable_frames: int = 60, pose
                             overwrite: bool = False, body=None, room: str = "default",
                             sensor: str = "kinect_v2", camera_height: float | None = None,
                             camera_tilt: float | None = None,
-                            camera_roll: float | None = None) -> tuple[Path, Path]:
+                            camera_roll: float | None = None,
+                            motion: str | None = None) -> tuple[Path, Path]:
     """Write capture ``out`` (CAPTURE_FORMAT.md) and its truth ``out.truth`` beside it.
 
     Subject parameters left None are drawn from the seed. ``body``: a library body
@@ -458,7 +459,9 @@ def write_synthetic_capture(out, seed: int = 0, turntable_frames: int = 60, pose
     synth_scene.SENSORS (intrinsics and noise). ``noise``: the sensor's model by
     default, a NoiseModel / StructuredLightNoise of your own, or None for noise-free
     depth. camera_height (m), camera_tilt (deg, pitch down; negative looks up),
-    camera_roll (deg) replace the drawn camera. Returns (capture folder, truth folder).
+    camera_roll (deg) replace the drawn camera. ``motion``: a synth_motion.MOTIONS name:
+    the pose frames are that motion at 30 fps (a depth video; one place and yaw for
+    all frames, generated bodies only). Returns (capture folder, truth folder).
     """
     out = Path(out)
     truth_dir = out.with_name(out.name + ".truth")
@@ -480,6 +483,8 @@ def write_synthetic_capture(out, seed: int = 0, turntable_frames: int = 60, pose
             raise DepthPoseError("height, build and sex describe a generated body; a library "
                                  "body (--body) has its own: leave them out")
         lib = body if isinstance(body, LibraryBody) else load_library_body(body)
+    if motion is not None and lib is not None:
+        raise DepthPoseError("a motion (--motion) moves a generated body; leave out --body")
     for folder in (out, truth_dir):
         if folder.exists():
             if not overwrite:
@@ -559,16 +564,29 @@ def write_synthetic_capture(out, seed: int = 0, turntable_frames: int = 60, pose
     legacy = room == "default" and sensor == "kinect_v2" and not override
     room_scene = None if room == "default" else _clearance_scene(props)
     clearance = _POSE_CLEARANCE.get(room, 0.08)
+    video = None
+    if motion is not None:
+        from .synth_motion import make_motion
+        video = make_motion(motion, sbody.joints, pose_frames, seed)
     for i in range(pose_frames):
-        rng = _rng(seed, "pose", i)
-        if lib is None:
+        rng = _rng(seed, "pose", 0 if video is not None else i)   # a video: one place, yaw
+        if video is not None:
+            name = motion
+            local = to_camera_axes(video.local[i], A0)
+            yaw = float(rng.uniform(-40, 40))
+            local[root] = _axis_angle(up, yaw) @ local[root]
+            shift = _axis_angle(up, yaw) @ A0 @ video.offset[i]
+            base = rest.posed(sk.Pose(local, shift))
+            base_joints = sk.forward_kinematics(rest.joints, sk.Pose(local, shift))[0]
+        elif lib is None:
             name = POSE_NAMES[i % len(POSE_NAMES)]
             amount = float(rng.uniform(0.85, 1.1))
             local = to_camera_axes(build_pose(name, sbody.joints, rng, amount), A0)
             yaw = float(rng.uniform(-40, 40))
             local[root] = _axis_angle(up, yaw) @ local[root]
-            base = rest.posed(sk.Pose(local, np.zeros(3)))
-            base_joints = sk.forward_kinematics(rest.joints, sk.Pose(local, np.zeros(3)))[0]
+            shift = np.zeros(3)
+            base = rest.posed(sk.Pose(local, shift))
+            base_joints = sk.forward_kinematics(rest.joints, sk.Pose(local, shift))[0]
         else:
             kp = i % len(lib.pose_names)
             name = lib.pose_names[kp]
@@ -609,7 +627,7 @@ def write_synthetic_capture(out, seed: int = 0, turntable_frames: int = 60, pose
             _, t, verts = best                # a real capture crops a raised hand too
         in_view = best[0] if best is not None else 1.0
         if lib is None:
-            pose = sk.Pose(local, t)
+            pose = sk.Pose(local, t + shift)
             joints, world = sk.forward_kinematics(rest.joints, pose)
         else:
             pose = None
