@@ -51,10 +51,13 @@ def ensure_capture(cache: Path, motion: str, seed: int, frames: int) -> Path:
     return out
 
 
-def fitted_case(cache: Path, motion: str, seed: int, frames: int, rig_mode: str) -> dict:
-    """Fit the video once (cached): poses, rest joints, rmse, tracker, truth, seconds."""
+def fitted_case(cache: Path, motion: str, seed: int, frames: int, rig_mode: str,
+                smooth: float = 5.0) -> dict:
+    """Fit the video once (cached) with ``smooth`` Hz as ``fit --smooth`` does: the plain
+    fit's poses, rest joints, rmse, the pipeline's cleaned joints (guarded by the data),
+    tracker, truth, seconds per frame of the fit (the cleaning's own time apart)."""
     out = ensure_capture(cache, motion, seed, frames)
-    store = cache / f"{out.name}_{rig_mode}.npz"
+    store = cache / f"{out.name}_{rig_mode}_smooth{smooth:g}.npz"
     if store.is_file():
         return dict(np.load(store, allow_pickle=False))
     capture = open_capture(out)
@@ -62,18 +65,37 @@ def fitted_case(cache: Path, motion: str, seed: int, frames: int, rig_mode: str)
     rig = true_rig(truth) if rig_mode == "true" else pipeline_rig(capture)
     background = pose_background(capture)
     collector = _Collector()
+
+    class PlainPoses:                      # stands in for FitState: the fit's own poses
+        poses = {}
+
+        def add(self, index, pose):
+            self.poses[index] = pose
+
+    state = PlainPoses()
     t0 = time.perf_counter()
     fits = fit_sequence(capture, rig, background,
-                        PipelineSettings(fit=FitSettings(), write_completed=False), collector)
-    seconds = (time.perf_counter() - t0) / len(fits)
+                        PipelineSettings(fit=FitSettings(), smooth=smooth, write_completed=False),
+                        collector, state=state)
+    fits = [state.poses.get(fr.index) for fr in capture.poses]          # plain poses
+    total = time.perf_counter() - t0
+    n = len(fits)
+    plain, cleaned = collector.frames[:n], collector.frames[n:]
+    seconds = sum(e.seconds or 0.0 for e in plain) / n
     nan = np.full((sk.NUM_JOINTS, 3), np.nan)
-    rot = np.stack([f.pose.rotations if f is not None else np.full((18, 3, 3), np.nan) for f in fits])
-    trans = np.stack([f.pose.root_translation if f is not None else np.full(3, np.nan) for f in fits])
+    fits_pose = [e for e in plain]
+    cleaned_joints = np.stack([e.joints if e.joints is not None else nan for e in cleaned]) \
+        if cleaned else np.full((n, 18, 3), np.nan)
+    rot = np.stack([f.rotations if f is not None else np.full((18, 3, 3), np.nan) for f in fits])
+    trans = np.stack([f.root_translation if f is not None else np.full(3, np.nan) for f in fits])
     tracker = np.stack([capture.skeleton(fr).joints if fr.skeleton is not None else nan
                         for fr in capture.poses])
     data = dict(rotations=rot, translations=trans, rest_joints=rig.rest_joints,
-                rmse=np.array([f.rmse if f is not None else np.nan for f in fits]),
-                joints=np.stack([f.joints if f is not None else nan for f in fits]),
+                rmse=np.array([e.rmse_m if e.rmse_m is not None else np.nan for e in plain]),
+                joints=np.stack([e.joints if e.joints is not None else nan for e in fits_pose]),
+                cleaned=cleaned_joints, clean_seconds=(total - seconds * n) / n,
+                stepped_back=float(np.mean(["kept" in e.notes[-1] for e in cleaned]))
+                if cleaned else np.nan,
                 tracker=tracker, truth=truth.pose_joints,
                 floor=np.asarray(truth.info["floor_plane"], float), seconds=seconds,
                 fps=capture.intrinsics.fps)
@@ -112,7 +134,7 @@ def main():
     cases = CALIBRATION if args.calibrate else HELD_OUT
     if args.cases:
         cases = [(c.split(":")[0], int(c.split(":")[1])) for c in args.cases.split(",")]
-    data = {c: fitted_case(args.cache, *c, args.frames, args.rig) for c in cases}
+    data = {c: fitted_case(args.cache, *c, args.frames, args.rig, args.smooth) for c in cases}
     if args.calibrate:
         print("strength  MPJPE  acc.err  sliding   (mean over the calibration cases)")
         for s in (2.0, 3.0, 4.0, 5.0, 6.0, 8.0, 10.0, 0.0):
@@ -122,21 +144,25 @@ def main():
         return
     print(f"rig: {args.rig}; {args.frames} frames at 30 fps; new --smooth {args.smooth:g}, "
           f"old --smooth {args.old:g} (frames)")
-    print(f"{'case':12}{'':10}{'MPJPE':>8}{'acc.err':>9}{'slide':>8}  (true acc {'':>4})")
-    rows_all = {k: [] for k in ("tracker", "plain", "old", "new")}
+    print(f"{'case':12}{'':12}{'MPJPE':>8}{'acc.err':>9}{'slide':>9}   (mm, mm/frame^2, mm/frame)")
+    print("new = fit_sequence's guarded cleaning (the pipeline's output); new_offline = "
+          "clean_motion alone on the plain poses (no data guard)")
+    rows_all = {k: [] for k in ("tracker", "plain", "old", "new", "new_offline")}
     for (motion, seed), d in data.items():
         true_acc = 1000 * np.linalg.norm(temporal.acceleration(d["truth"]), axis=-1).mean()
         cols = {"tracker": d["tracker"], "plain": d["joints"],
                 "old": filtered_joints(d, "old", args.old),
-                "new": filtered_joints(d, "new", args.smooth)}
+                "new": d["cleaned"], "new_offline": filtered_joints(d, "new", args.smooth)}
         for k, est in cols.items():
             m = metrics(est, d)
             rows_all[k].append(m)
-            extra = f"  {true_acc:5.2f}  {float(d['seconds']):.2f} s/frame" if k == "plain" else ""
-            print(f"{motion + ':' + str(seed):12}{k:10}" + "".join(f"{v:8.2f} " for v in m) + extra)
+            extra = f"  true acc {true_acc:5.2f}, fit {float(d['seconds']):.2f} s/frame" \
+                if k == "plain" else f"  +{float(d['clean_seconds']):.3f} s/frame, " \
+                f"{100 * float(d['stepped_back']):.0f}% frames stepped back" if k == "new" else ""
+            print(f"{motion + ':' + str(seed):12}{k:12}" + "".join(f"{v:8.2f} " for v in m) + extra)
     print("mean over cases")
     for k, rows in rows_all.items():
-        print(f"{'':12}{k:10}" + "".join(f"{v:8.2f} " for v in np.nanmean(rows, axis=0)))
+        print(f"{'':12}{k:12}" + "".join(f"{v:8.2f} " for v in np.nanmean(rows, axis=0)))
 
 
 if __name__ == "__main__":

@@ -47,9 +47,13 @@ def smooth_poses(poses: list[sk.Pose], sigma_frames: float,
 # Clean motion: a smoothing spline on rotations, cut-off in Hz, robust to lost frames
 
 #: Robust weights: a frame whose joint is further than this many robust deviations
-#: (1.4826 MAD of the residuals over the run) from the spline is down-weighted (Tukey's
-#: biweight constant 4.685 for 95% efficiency on Gaussian noise, a textbook value).
-_TUKEY_C = 4.685
+#: (1.4826 MAD of the residuals over the run) from the spline gets no weight (Tukey's
+#: biweight). Calibrated on the calibration videos (bench_motion.py: reach 101, twist
+#: 102, march 101, true rig, 5 Hz): the textbook 4.685 took fast real motion (a
+#: march's knee lift) for outliers, foot sliding 1.7 -> 2.4 mm/frame and MPJPE +0.1
+#: mm against no robust weights; 8 and 12 gave 6.42 / 6.37 mm on march and the best
+#: sliding; 12 still zeroes a limb 0.8 rad off (80 deviations of 0.01 rad noise).
+_TUKEY_C = 12.0
 #: Re-weighting rounds of the robust spline (the weights settle in 2-3).
 _ROBUST_ROUNDS = 3
 
