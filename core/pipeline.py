@@ -351,7 +351,8 @@ def fit_sequence(capture: Capture, rig, background, settings: PipelineSettings,
 
 #: A filtered frame may fit its depth data this much worse (relative RMSE) at most;
 #: beyond it the pose steps back toward the frame's own fit (halfway, then a quarter,
-#: then the fit itself): the filter removes jitter, never data. Measured on calibration
+#: then the fit itself): the filter removes jitter, never data. Frames the robust spline
+#: found lost (a joint far from its neighbours' motion) are not held back. Measured on calibration
 #: videos (bench/bench_motion.py reach seed 101, twist seed 102, true rig, 5 Hz): the
 #: spline changes a frame's RMSE by -2.8% .. +5.7% (median +0.3-0.4%); 3% steps back
 #: 3-4 frames in 60 and keeps 80% of the acceleration gain (1.7 -> 0.4 mm/frame^2).
@@ -378,9 +379,9 @@ def _smooth_sequence(model, capture, fits, frame_data, records, settings, result
             runs.append(run)
             run = []
     for run in runs:
-        smoothed = clean_motion([fits[k].pose for k in run], settings.smooth, fps,
-                                np.array([fits[k].rmse for k in run]))
-        for k, pose in zip(run, smoothed):
+        smoothed, lost = clean_motion([fits[k].pose for k in run], settings.smooth, fps,
+                                      np.array([fits[k].rmse for k in run]), return_lost=True)
+        for k, pose, bridged in zip(run, smoothed, lost):
             points, depth = frame_data[k]
             data = points[voxel_sample(points, settings.fit.data_spacing)]
 
@@ -390,7 +391,9 @@ def _smooth_sequence(model, capture, fits, frame_data, records, settings, result
 
             own = rmse_of(fits[k].pose)
             chosen, rmse, note = pose, rmse_of(pose), f"motion cleaned ({settings.smooth:g} Hz)"
-            for t in (0.5, 0.25, 0.0):                # toward the fit while it loses data
+            if bridged:                   # a lost frame (a limb off): its neighbours decide
+                note += ", a joint far from its neighbours' motion bridged (a lost frame)"
+            for t in (() if bridged else (0.5, 0.25, 0.0)):   # toward the fit while it loses data
                 if rmse <= own * (1 + SMOOTH_RMSE_SLACK):
                     break
                 chosen = _blend_pose(fits[k].pose, pose, t)

@@ -598,33 +598,40 @@ def write_synthetic_capture(out, seed: int = 0, turntable_frames: int = 60, pose
         target_x, target_z = px + float(rng.uniform(-0.3, 0.3)), dist + float(rng.uniform(-0.1, 0.35))
         z0 = target_z
         best = None                       # off the legacy path: (fraction in view, t, verts)
-        for attempt in range(40):
-            cw = camera.to_world(rest.joints[root][None])[0]
-            t_world = np.array([target_x - cw[0], 0.0, target_z - cw[2]])
-            t = camera.to_camera(t_world[None])[0] + lift * up
+        if video is not None and i > 0:   # a video stays where its first frame stands
+            t = video_place + lift * up
             verts = base + t
-            clear = _clear_of_props(verts, camera, props) if room_scene is None \
-                else _clear_of_room(verts, room_scene, clearance)
-            if _in_view(verts, intr) and clear:
-                best = (1.0, t, verts)
-                break
-            if not legacy and clear and _in_view(base_joints[_CORE_JOINTS] + t, intr):
-                frac = _fraction_in_view(verts, intr)
-                if best is None or frac > best[0]:
-                    best = (frac, t, verts)
-            if legacy:
-                target_x = px + 0.7 * (target_x - px)
-                target_z += 0.05
-            else:              # nearer and farther in turn (walls behind), toward the axis
-                target_x = px + 0.85 * (target_x - px)
-                target_z = z0 + 0.05 * ((attempt + 2) // 2) * (1 if attempt % 2 == 0 else -1)
+            best = (_fraction_in_view(verts, intr), t, verts)
         else:
-            if legacy or best is None or best[0] < MIN_IN_VIEW:
-                raise DepthPoseError(
-                    f"seed {seed}: could not place pose frame {i} ({name}) in view and clear "
-                    "of the props; a tilted camera may need more height (--camera-height) or "
-                    "less tilt (--camera-tilt)")
-            _, t, verts = best                # a real capture crops a raised hand too
+            for attempt in range(40):
+                cw = camera.to_world(rest.joints[root][None])[0]
+                t_world = np.array([target_x - cw[0], 0.0, target_z - cw[2]])
+                t = camera.to_camera(t_world[None])[0] + lift * up
+                verts = base + t
+                clear = _clear_of_props(verts, camera, props) if room_scene is None \
+                    else _clear_of_room(verts, room_scene, clearance)
+                if _in_view(verts, intr) and clear:
+                    best = (1.0, t, verts)
+                    break
+                if not legacy and clear and _in_view(base_joints[_CORE_JOINTS] + t, intr):
+                    frac = _fraction_in_view(verts, intr)
+                    if best is None or frac > best[0]:
+                        best = (frac, t, verts)
+                if legacy:
+                    target_x = px + 0.7 * (target_x - px)
+                    target_z += 0.05
+                else:              # nearer and farther in turn (walls behind), toward the axis
+                    target_x = px + 0.85 * (target_x - px)
+                    target_z = z0 + 0.05 * ((attempt + 2) // 2) * (1 if attempt % 2 == 0 else -1)
+            else:
+                if legacy or best is None or best[0] < MIN_IN_VIEW:
+                    raise DepthPoseError(
+                        f"seed {seed}: could not place pose frame {i} ({name}) in view and clear "
+                        "of the props; a tilted camera may need more height (--camera-height) or "
+                        "less tilt (--camera-tilt)")
+                _, t, verts = best                # a real capture crops a raised hand too
+        if video is not None and i == 0:
+            video_place = t - lift * up
         in_view = best[0] if best is not None else 1.0
         if lib is None:
             pose = sk.Pose(local, t + shift)

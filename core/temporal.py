@@ -88,7 +88,7 @@ def _spline(y: np.ndarray, w: np.ndarray, lam: float) -> np.ndarray:
 
 
 def clean_motion(poses: list[sk.Pose], cutoff_hz: float, fps: float = 30.0,
-                 rmse: np.ndarray | None = None) -> list[sk.Pose]:
+                 rmse: np.ndarray | None = None, return_lost: bool = False):
     """Poses of consecutive frames with the jitter above ``cutoff_hz`` removed and the
     motion below it kept (gain 1/2 at the cut-off, 0.97 at 0.4 x the cut-off).
 
@@ -98,10 +98,12 @@ def clean_motion(poses: list[sk.Pose], cutoff_hz: float, fps: float = 30.0,
     whose joint sits far from the spline (a lost frame, a limb off) gets Tukey weights
     and is bridged from its neighbours instead of pulling them. cutoff_hz <= 0 or fewer
     than 3 poses: unchanged. poses: P poses; rmse: (P,) m; fps: frames per second.
+    return_lost: also return (P,) bool, the frames with a joint the robust weights gave
+    up on (further than _TUKEY_C deviations: bridged from the neighbours).
     """
     n = len(poses)
     if cutoff_hz <= 0 or n < 3:
-        return list(poses)
+        return (list(poses), np.zeros(n, bool)) if return_lost else list(poses)
     quats = np.stack([Rotation.from_matrix(p.rotations).as_quat() for p in poses])   # (P, 18, 4)
     for k in range(1, n):
         flip = np.einsum("ja,ja->j", quats[k], quats[k - 1]) < 0
@@ -125,7 +127,8 @@ def clean_motion(poses: list[sk.Pose], cutoff_hz: float, fps: float = 30.0,
         w = conf[:, None] * (1 - u ** 2) ** 2 + 1e-6
     q = x[:, :72].reshape(n, sk.NUM_JOINTS, 4)
     q /= np.linalg.norm(q, axis=2, keepdims=True)
-    return [sk.Pose(Rotation.from_quat(q[k]).as_matrix(), x[k, 72:] * 0.5) for k in range(n)]
+    out = [sk.Pose(Rotation.from_quat(q[k]).as_matrix(), x[k, 72:] * 0.5) for k in range(n)]
+    return (out, (u >= 1).any(axis=1)) if return_lost else out
 
 
 # ----------------------------------------------------------------------------------

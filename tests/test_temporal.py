@@ -197,5 +197,7 @@ def test_cleaning_lowers_acceleration_error_and_never_mpjpe(march_video):
     assert temporal.acceleration_error(c, t) < 0.5 * temporal.acceleration_error(p, t)
     assert temporal.foot_sliding(c, t, floor) <= temporal.foot_sliding(p, t, floor)
     rel = np.array([e.rmse_m for e in cleaned]) / np.array([e.rmse_m for e in plain]) - 1
-    assert rel.max() <= 0.03 + 1e-9                   # pipeline.SMOOTH_RMSE_SLACK: data kept
+    kept = np.array(["bridged" not in e.notes[-1] for e in cleaned])   # lost frames: bridged
+    assert kept.sum() >= VIDEO_FRAMES - 3
+    assert rel[kept].max() <= 0.03 + 1e-9             # pipeline.SMOOTH_RMSE_SLACK: data kept
     assert all("motion cleaned (5 Hz)" in e.notes[-1] for e in cleaned)
