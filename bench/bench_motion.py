@@ -15,6 +15,13 @@ Held out (reported): march, wave, squat at seeds 201, 202. Calibration (the filt
 constants): reach and twist at seeds 101, 102, and march/wave/squat at seed 101 (see
 ``--calibrate``). Fitted poses are cached in --cache so filters can be re-run cheaply.
 
+Measured (commit after 71ca6b8, shared 2-core machine), mean over the 6 held-out videos,
+MPJPE mm / acceleration error mm/frame^2 / foot sliding mm/frame:
+  --rig true:      tracker 42.4/77.7/74.0, plain 8.79/7.23/7.29, old --smooth 5 (frames)
+                   20.5/1.87/1.51, new --smooth 5 (Hz) 7.85/1.36/2.85
+  --rig pipeline:  plain 27.7/7.15/6.35, old 34.6/1.90/1.92, new 27.0/1.69/3.43
+(march:201 true rig: MPJPE 5.96 -> 6.14 with the new filter, the one case it rose.)
+
 Usage: PYTHONPATH=<src> .venv/bin/python bench/bench_motion.py [--rig true|pipeline]
        [--cases march:201,wave:201] [--frames 60] [--calibrate] [--cache DIR]
 """
