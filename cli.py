@@ -81,8 +81,10 @@ def add_fit_arguments(parser: argparse.ArgumentParser) -> None:
                         help="iterations per frame at most")
     parser.add_argument("--weights", choices=("bone_heat", "joint_contour"), default="bone_heat",
                         help="skinning weights of the rig (default bone_heat)")
-    parser.add_argument("--smooth", type=float, default=0.0, metavar="FRAMES",
-                        help="temporal filter over a sequence, in frames (0 = off, default)")
+    parser.add_argument("--smooth", type=float, default=0.0, metavar="HZ",
+                        help="clean the motion of a sequence: remove jitter above this "
+                             "frequency (Hz, at the capture's fps; 5 recommended; 0 = off, "
+                             "default); a cleaned pose never fits the depth more than 3%% worse")
     parser.add_argument("--no-scene", action="store_true",
                         help="do not write OUT/scene.blend (written where bpy is importable)")
     parser.add_argument("--quiet", action="store_true", help="no progress lines")

@@ -279,8 +279,11 @@ def fit_sequence(capture: Capture, rig, background, settings: PipelineSettings,
     previous = None
     prior_centre = None
     n = len(capture.poses)
+    started = time.perf_counter()
     for k, frame in enumerate(capture.poses):
-        if progress is not None and progress(k / max(n, 1), f"fitting frame {k + 1} of {n}"):
+        eta = "" if k == 0 else \
+            f", ~{(time.perf_counter() - started) / k * (n - k):.0f} s left"
+        if progress is not None and progress(k / max(n, 1), f"fitting frame {k + 1} of {n}{eta}"):
             raise Cancelled(f"cancelled after {k} of {n} frames")
         t0 = time.perf_counter()
         depth_rel = capture.relative(frame.depth)
