@@ -56,6 +56,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_rig_parser(sub)
     _add_inspect_parser(sub)
     _add_evaluate_parser(sub)
+    _add_batch_parser(sub)
     return parser
 
 
@@ -485,6 +486,67 @@ def _cmd_evaluate(args) -> int:
         line += f", MPJPE {ev.mean('mpjpe_start_mm'):.1f} -> {ev.mean('mpjpe_fit_mm'):.1f} mm"
     print(line + f"; report in {rep.markdown} (plots: {rep.plot_engine})")
     return 0
+
+
+def _add_batch_parser(sub) -> None:
+    """The ``batch`` sub-command: fit every capture folder under a root (core/batch.py)."""
+    bat = sub.add_parser("batch", help="fit every capture folder under ROOT, resumably",
+                         description="Fit every capture folder under ROOT (a folder with "
+                                     "intrinsics.json or poses/) into OUT/<its path under "
+                                     "ROOT>/. A capture uses its own rig in CAPTURE/rig/ "
+                                     "(rig.json), else --rig, else reconstructs one from "
+                                     "turntable/. A capture that fails is reported and the "
+                                     "others go on; run again to skip finished captures and "
+                                     "continue half-done ones. Ends with a summary table, "
+                                     "also written as OUT/batch.csv. No scene.blend is "
+                                     "written ('fit CAPTURE --out OUT/... --resume' adds it).")
+    bat.add_argument("root", type=Path, help="folder holding capture folders (at any depth)")
+    bat.add_argument("--out", type=Path, required=True, help="folder for the results folders")
+    bat.add_argument("--jobs", type=int, default=1, metavar="N",
+                     help="captures fitted at once, each in its own process (default 1; "
+                          "inside Blender always 1, in Blender's own process)")
+    bat.add_argument("--rig", type=Path, default=None, metavar="DIR",
+                     help="rig for every capture that has no CAPTURE/rig/ of its own")
+    bat.add_argument("--overwrite", action="store_true",
+                     help="fit every capture again from the start, replacing its results")
+    bat.add_argument("--solver", choices=("articulated", "paper"), default="articulated",
+                     help="as for fit")
+    bat.add_argument("--correspondences", choices=("cpd", "nearest"), default="cpd",
+                     help="as for fit")
+    bat.add_argument("--max-iterations", type=int, default=None, metavar="N", help="as for fit")
+    bat.add_argument("--weights", choices=("bone_heat", "joint_contour"), default="bone_heat",
+                     help="as for fit")
+    bat.add_argument("--smooth", type=float, default=0.0, metavar="FRAMES", help="as for fit")
+    bat.add_argument("--quiet", action="store_true", help="no line per finished capture")
+    bat.set_defaults(run=_cmd_batch)
+
+
+def _cmd_batch(args) -> int:
+    from .core import batch
+
+    if args.jobs < 1:
+        raise SystemExit(f"{PROG} batch: --jobs must be at least 1")
+    settings = pipeline_settings(args)
+
+    def on_row(row, k, n):
+        if not args.quiet:
+            rmse = "" if row.rmse_mm is None else f", RMSE {row.rmse_mm:.1f} mm"
+            why = f": {row.why}" if row.why else ""
+            print(f"{PROG}: [{k}/{n}] {row.capture}: {row.status}, {row.fitted} of "
+                  f"{row.frames} frames{rmse}, {row.seconds:.1f} s{why}", flush=True)
+
+    rep = batch.run_batch(args.root, args.out, settings, jobs=args.jobs, rig=args.rig,
+                          overwrite=args.overwrite, on_row=on_row)
+    for note in rep.notes:
+        print(f"{PROG}: note: {note}")
+    print(batch.format_table(rep.rows))
+    fitted = sum(r.fitted for r in rep.rows)
+    print(f"{PROG}: {len(rep.rows)} captures, {fitted} frames fitted in {rep.seconds:.1f} s "
+          f"with {rep.jobs} process(es); table in {rep.csv}", flush=True)
+    if rep.stopped:
+        print(f"{PROG}: stopped; run the same command again to continue", file=sys.stderr)
+        return EXIT_STOPPED
+    return EXIT_OK if rep.ok else EXIT_FRAMES_FAILED
 
 
 def _cmd_check(args) -> int:

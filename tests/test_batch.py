@@ -1,0 +1,204 @@
+"""``batch ROOT --out OUT``: every capture under ROOT fitted, a failing one reported while
+the others go on, a second run skipping finished captures and continuing half-done ones,
+Ctrl-C stopping cleanly (exit 1) and the run after it finishing the job.
+
+Captures: one small synthetic capture (seed 11, 3 pose frames) copied under several
+names; the rig is the capture's true body (core/synth truth) written as a rig folder, so
+no reconstruction is needed and each frame takes well under a second.
+"""
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from depth_pose import cli
+from depth_pose.core import batch
+
+POSES = 3
+
+
+def make_rig_folder(truth_dir: Path, out: Path) -> Path:
+    """The synthetic capture's true body and weights as a rig folder (rig.json, ...)."""
+    import scipy.sparse as sp
+
+    from depth_pose.core import rigfolder, synth
+    from depth_pose.core.rig import Rig
+
+    truth = synth.read_truth(truth_dir)
+    rig = Rig(rest_vertices=truth.rest_vertices, faces=truth.faces,
+              rest_joints=truth.rest_joints, weights=sp.csr_matrix(truth.weights))
+    rigfolder.write_rig_folder(out, rig, rigfolder.CAMERA_UP, rigfolder.CAMERA_FRONT)
+    return out
+
+
+def lengthen(capture: Path, frames: int, out: Path) -> Path:
+    """A copy of capture whose poses/ cycles its frames up to ``frames`` frames."""
+    src = sorted((capture / "poses").glob("depth_*.png"))
+    (out / "poses").mkdir(parents=True)
+    shutil.copy(capture / "intrinsics.json", out / "intrinsics.json")
+    for k in range(frames):
+        s = src[k % len(src)]
+        shutil.copy(s, out / "poses" / f"depth_{k:04d}.png")
+        skel = s.with_name(s.name.replace("depth_", "skeleton_").replace(".png", ".json"))
+        if skel.is_file():
+            shutil.copy(skel, out / "poses" / f"skeleton_{k:04d}.json")
+    return out
+
+
+@pytest.fixture(scope="session")
+def small(tmp_path_factory):
+    """(capture folder, rig folder): 1 turntable + 3 pose frames, about 3 s to write."""
+    from depth_pose.core import synth
+
+    root = tmp_path_factory.mktemp("batchsrc")
+    cap, truth = synth.write_synthetic_capture(root / "cap", seed=11, turntable_frames=1,
+                                               pose_frames=POSES)
+    return cap, make_rig_folder(truth, root / "rig")
+
+
+@pytest.fixture(scope="session")
+def tree(small, tmp_path_factory):
+    """ROOT with a/ (uses --rig), b/c/ (its own rig/), bad/ (a broken intrinsics.json)
+    and notes/ (no capture: a text file), and OUT after a first ``batch`` (in this
+    process: pytest loads depth_pose from outside sys.path, so workers could not import
+    it; --jobs 2 is run through ``python -m`` in the Ctrl-C test)."""
+    cap, rig = small
+    base = tmp_path_factory.mktemp("batch")
+    root = base / "root"
+    shutil.copytree(cap, root / "a")
+    shutil.copytree(cap, root / "b" / "c")
+    shutil.copytree(rig, root / "b" / "c" / "rig")
+    shutil.copytree(cap, root / "bad")
+    (root / "bad" / "intrinsics.json").write_text("{ not json", encoding="utf-8")
+    (root / "notes").mkdir()
+    (root / "notes" / "readme.txt").write_text("not a capture", encoding="utf-8")
+    out = base / "out"
+    code = cli.main(["batch", str(root), "--out", str(out), "--rig", str(rig), "--quiet"])
+    return root, out, rig, code
+
+
+def _csv(out):
+    import csv
+
+    with open(out / "batch.csv", encoding="utf-8") as f:
+        return {r["capture"]: r for r in csv.DictReader(f)}
+
+
+def test_find_captures_stops_at_capture_folders(tree):
+    root = tree[0]
+    found = [p.relative_to(root).as_posix() for p in batch.find_captures(root)]
+    assert found == ["a", "b/c", "bad"]          # not b/c/rig, poses/, notes/
+    jobs = {j.name: j for j in batch.plan(root, tree[1], tree[2])}
+    assert jobs["b/c"].rig == root / "b" / "c" / "rig"      # its own rig wins
+    assert jobs["a"].rig == tree[2]
+
+
+def test_first_run_fits_the_good_captures_and_reports_the_bad_one(tree, capsys):
+    root, out, rig, code = tree
+    assert code == cli.EXIT_FRAMES_FAILED          # one capture failed
+    rows = _csv(out)
+    assert list(rows) == ["a", "b/c", "bad"]
+    assert set(rows["a"]) == set(batch.CSV_COLUMNS)
+    for name in ("a", "b/c"):
+        r = rows[name]
+        assert (r["status"], r["frames"], r["fitted"], r["failed"]) == ("fitted", "3", "3", "0")
+        # the true body as rig on its own capture: RMSE of a few mm (synthetic noise)
+        assert 1.0 < float(r["rmse_mm"]) < 20.0, r
+        frames = json.loads((out / name / "results.json").read_text())["frames"]
+        assert [f["frame"] for f in frames] == list(range(POSES))
+    assert rows["bad"]["status"] == "failed" and "intrinsics.json" in rows["bad"]["why"]
+    src_b = json.loads((out / "b" / "c" / "rig.json").read_text())["source"]
+    src_a = json.loads((out / "a" / "rig.json").read_text())["source"]
+    assert Path(src_b) == (root / "b" / "c" / "rig").resolve()
+    assert Path(src_a) == rig.resolve()
+
+
+def test_second_run_skips_finished_and_continues_half_done(tree, capsys):
+    root, out, rig, _ = tree
+    # make b/c half done: its last frame never happened (results.json and fit_state.json)
+    res_path, state_path = out / "b" / "c" / "results.json", out / "b" / "c" / "fit_state.json"
+    res = json.loads(res_path.read_text())
+    kept = res["frames"][:-1]
+    res["frames"] = kept
+    res_path.write_text(json.dumps(res))
+    state = json.loads(state_path.read_text())
+    state["poses"].pop(str(POSES - 1))
+    state_path.write_text(json.dumps(state))
+    a_before = (out / "a" / "results.json").stat().st_mtime_ns
+    capsys.readouterr()
+    code = cli.main(["batch", str(root), "--out", str(out), "--rig", str(rig), "--quiet"])
+    text = capsys.readouterr().out
+    assert code == cli.EXIT_FRAMES_FAILED
+    rows = _csv(out)
+    assert rows["a"]["status"] == batch.SKIPPED and rows["a"]["fitted"] == "3"
+    assert (out / "a" / "results.json").stat().st_mtime_ns == a_before     # not touched
+    assert rows["b/c"]["status"] == "fitted" and rows["b/c"]["fitted"] == "3"
+    after = json.loads(res_path.read_text())["frames"]
+    assert [f["frame"] for f in after] == list(range(POSES))
+    for f in kept:                                   # frames fitted before: kept as they were
+        assert after[f["frame"]]["joints"] == f["joints"]
+    assert "skipped (done before)" in text and "batch.csv" in text
+
+
+def test_all_fitted_exits_0_and_no_capture_exits_1(small, tmp_path, capsys):
+    cap, rig = small
+    shutil.copytree(cap, tmp_path / "root" / "only")
+    code = cli.main(["batch", str(tmp_path / "root"), "--out", str(tmp_path / "out"),
+                     "--rig", str(rig), "--quiet"])
+    assert code == cli.EXIT_OK
+    (tmp_path / "empty").mkdir()
+    capsys.readouterr()
+    code = cli.main(["batch", str(tmp_path / "empty"), "--out", str(tmp_path / "o2")])
+    assert code == cli.EXIT_STOPPED
+    assert "no capture folder found" in capsys.readouterr().err
+
+
+def test_ctrl_c_stops_cleanly_and_the_next_run_finishes(small, tmp_path):
+    """SIGINT to the whole process group (as a terminal's Ctrl-C) during ``--jobs 2``:
+    exit 1, batch.csv written with the stopped captures, results.json whole; the same
+    command again fits every frame (exit 0)."""
+    cap, rig = small
+    frames = 12
+    root = tmp_path / "root"
+    for name in ("p", "q"):
+        lengthen(cap, frames, root / name)
+    src = tmp_path / "src"
+    src.mkdir()
+    (src / "depth_pose").symlink_to(Path(__file__).resolve().parents[1], target_is_directory=True)
+    env = dict(os.environ, PYTHONPATH=str(src))
+    out = tmp_path / "out"
+    argv = [sys.executable, "-m", "depth_pose", "batch", str(root), "--out", str(out),
+            "--rig", str(rig), "--jobs", "2", "--quiet"]
+    proc = subprocess.Popen(argv, env=env, start_new_session=True,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline and proc.poll() is None:
+        try:
+            n = len(json.loads((out / "p" / "results.json").read_text())["frames"])
+        except (OSError, ValueError):
+            n = 0
+        if n >= 2:
+            break
+        time.sleep(0.05)
+    os.killpg(proc.pid, signal.SIGINT)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == cli.EXIT_STOPPED, err
+    assert "stopped" in err and "Traceback" not in err
+    rows = _csv(out)
+    assert rows["p"]["status"] == batch.STOPPED
+    fitted_before = json.loads((out / "p" / "results.json").read_text())["frames"]
+    assert 2 <= len(fitted_before) < frames
+    again = subprocess.run(argv, env=env, capture_output=True, text=True, timeout=300)
+    assert again.returncode == cli.EXIT_OK, again.stderr
+    rows = _csv(out)
+    assert all(rows[n]["fitted"] == str(frames) for n in ("p", "q")), rows
+    after = json.loads((out / "p" / "results.json").read_text())["frames"]
+    for f in fitted_before:
+        assert after[f["frame"]]["joints"] == f["joints"]
