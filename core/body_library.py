@@ -23,7 +23,7 @@ def load_body(path: str | Path, pose: int = 0) -> tuple[np.ndarray, np.ndarray, 
     path = Path(path)
     if not path.is_file():
         raise DepthPoseError(f"no body file {path}; pass a body library .npz")
-    d = np.load(path)
+    d = np.load(path, allow_pickle=False)
 
     def cam(a):
         a = np.asarray(a, dtype=np.float64)

@@ -746,7 +746,7 @@ def read_truth(path) -> Truth:
     info = json.loads(f.read_text(encoding="utf-8"))
     if info.get("format") != TRUTH_FORMAT:
         raise DepthPoseError(f"{f}: not a synthetic-capture truth file")
-    with np.load(path / "weights.npz") as z:
+    with np.load(path / "weights.npz", allow_pickle=False) as z:
         W, V, F, RJ = z["weights"], z["rest_vertices"], z["faces"], z["rest_joints"]
     s = info["subject"]
     tt = info["turntable"]["per_frame"]

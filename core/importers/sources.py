@@ -192,6 +192,20 @@ def read_pngs(folder: Path, preset: Intrinsics | None) -> Source:
 
 # ---- TUM RGB-D -------------------------------------------------------------------------
 
+def _inside(folder: Path, name: str, where: str) -> Path:
+    """folder / name, refused unless it lies inside folder (after resolving "..", an
+    absolute path or a symlink): a listing never makes us read files elsewhere."""
+    path = folder / name
+    root = folder.resolve()
+    try:
+        path.resolve().relative_to(root)
+    except ValueError:
+        raise DepthPoseError(f"{where}: '{name}' points outside {folder}; a listing may name "
+                             "only files inside the dataset folder (fix the path, or copy "
+                             "the frame into the folder)") from None
+    return path
+
+
 def read_tum(folder: Path, preset: Intrinsics | None) -> Source:
     """TUM RGB-D layout: depth.txt lists 'timestamp filename' (comments with #)."""
     listing = folder / "depth.txt"
@@ -203,7 +217,7 @@ def read_tum(folder: Path, preset: Intrinsics | None) -> Source:
         parts = line.split()
         if len(parts) < 2:
             raise DepthPoseError(f"{listing}: line {n + 1} is not 'timestamp filename'")
-        files.append(folder / parts[1])
+        files.append(_inside(folder, parts[1], f"{listing}: line {n + 1}"))
     if not files:
         raise DepthPoseError(f"{listing}: lists no depth frames")
     notes = []

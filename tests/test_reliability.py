@@ -1,0 +1,385 @@
+"""Reliability and security of unattended runs (issue 14).
+
+* No reader evaluates or unpickles anything: every ``np.load`` of the shipped code passes
+  ``allow_pickle=False``, nothing imports pickle/marshal/shelve or calls eval/exec (an
+  AST scan, like test_packaging's bpy scan).
+* A path inside a capture or dataset file (a TUM ``depth.txt`` listing) cannot point
+  outside its folder.
+* The manifest asks only for the permission the add-on uses (files; no network).
+* Each bad input of the issue's list through ``fit``: the line the user sees, the exit
+  code, and whether the earlier results in OUT survived. ``python
+  tests/test_reliability.py`` prints that table (each case in its own ``python -m
+  depth_pose fit``); the test runs the same cases in this process.
+"""
+from __future__ import annotations
+
+import ast
+import json
+import shutil
+import sys
+import tomllib
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+NOT_SHIPPED = ("tests", "bench", "scripts", ".venv", "dist", "build", "example", ".git")
+
+
+def _shipped_sources():
+    for p in sorted(ROOT.rglob("*.py")):
+        rel = p.relative_to(ROOT)
+        if rel.parts[0] not in NOT_SHIPPED:
+            yield p
+
+
+def _call_name(node: ast.Call) -> str:
+    f = node.func
+    if isinstance(f, ast.Attribute):
+        base = f.value.id if isinstance(f.value, ast.Name) else \
+            (f.value.attr if isinstance(f.value, ast.Attribute) else "")
+        return f"{base}.{f.attr}"
+    return f.id if isinstance(f, ast.Name) else ""
+
+
+def unsafe_calls(path: Path) -> list[str]:
+    """Where a file could unpickle or evaluate data: np.load without allow_pickle=False,
+    pickle-like imports, eval/exec, np.fromstring/load of object arrays."""
+    bad = []
+    tree = ast.parse(path.read_text(encoding="utf-8"), str(path))
+    for node in ast.walk(tree):
+        where = f"{path.relative_to(ROOT)}:{getattr(node, 'lineno', 0)}"
+        if isinstance(node, ast.Import):
+            names = [a.name.split(".")[0] for a in node.names]
+        elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
+            names = [node.module.split(".")[0]]
+        else:
+            names = []
+        for n in names:
+            if n in ("pickle", "cPickle", "dill", "marshal", "shelve", "joblib", "cloudpickle"):
+                bad.append(f"{where}: imports {n}")
+        if isinstance(node, ast.Call):
+            name = _call_name(node)
+            if name in ("eval", "exec"):
+                bad.append(f"{where}: calls {name}")
+            if name.endswith(".load") and name.split(".")[0] in ("np", "numpy"):
+                kw = {k.arg: k.value for k in node.keywords}
+                v = kw.get("allow_pickle")
+                if not (isinstance(v, ast.Constant) and v.value is False):
+                    bad.append(f"{where}: {name} without allow_pickle=False")
+    return bad
+
+
+def test_the_scan_finds_what_it_looks_for(tmp_path):
+    """The scan itself: a file with each unsafe call is caught (the test can fail)."""
+    f = ROOT / "tests" / "_scan_probe_tmp.py"
+    f.write_text("import pickle\nimport numpy as np\nnp.load('x')\n"
+                 "np.load('y', allow_pickle=True)\nnp.load('z', allow_pickle=False)\n"
+                 "eval('1')\n", encoding="utf-8")
+    try:
+        found = unsafe_calls(f)
+    finally:
+        f.unlink()
+    assert [m.split(": ", 1)[1] for m in found] == [
+        "imports pickle", "np.load without allow_pickle=False",
+        "np.load without allow_pickle=False", "calls eval"]
+
+
+def test_no_reader_unpickles_or_evaluates():
+    sources = list(_shipped_sources())
+    assert any(p.name == "capture.py" for p in sources) and len(sources) > 40
+    bad = [m for p in sources for m in unsafe_calls(p)]
+    assert bad == []
+
+
+@pytest.mark.parametrize("entry", ["../outside.png", "/etc/passwd", "depth/../../x.png",
+                                   "link/0.png"])
+def test_a_listing_cannot_point_outside_its_folder(tmp_path, entry):
+    from PIL import Image
+
+    from depth_pose.core.errors import DepthPoseError
+    from depth_pose.core.importers import import_source
+
+    outside = tmp_path / "elsewhere"
+    outside.mkdir()
+    Image.fromarray(np.full((48, 64), 5000, np.uint16)).save(outside / "0.png")
+    Image.fromarray(np.full((48, 64), 5000, np.uint16)).save(tmp_path / "outside.png")
+    (tmp_path / "x.png").write_bytes((tmp_path / "outside.png").read_bytes())
+    src = tmp_path / "tum"
+    (src / "depth").mkdir(parents=True)
+    (src / "link").symlink_to(outside, target_is_directory=True)
+    Image.fromarray(np.full((48, 64), 5000, np.uint16)).save(src / "depth" / "0.png")
+    (src / "depth.txt").write_text(f"# timestamp filename\n1.0 depth/0.png\n2.0 {entry}\n")
+    with pytest.raises(DepthPoseError, match="points outside"):
+        import_source(src, tmp_path / "cap", sensor="kinect_v1")
+    assert not (tmp_path / "cap" / "poses").exists()
+
+
+def test_manifest_asks_only_for_files():
+    manifest = tomllib.loads((ROOT / "blender_manifest.toml").read_text(encoding="utf-8"))
+    assert set(manifest.get("permissions", {})) == {"files"}
+    # ... and no shipped module can reach the network (the "network" permission)
+    for p in _shipped_sources():
+        tree = ast.parse(p.read_text(encoding="utf-8"))
+        for node in ast.walk(tree):
+            mods = [a.name for a in node.names] if isinstance(node, ast.Import) else \
+                [node.module or ""] if isinstance(node, ast.ImportFrom) else []
+            for m in mods:
+                assert m.split(".")[0] not in ("socket", "urllib", "http", "requests",
+                                               "ftplib", "smtplib"), f"{p}: imports {m}"
+
+
+# ---- bad inputs through fit ---------------------------------------------------------------
+
+def _skeleton_files(cap: Path):
+    return sorted((cap / "poses").glob("skeleton_*.json"))
+
+
+def _edit_skeleton(cap: Path, edit) -> None:
+    p = _skeleton_files(cap)[1]
+    data = json.loads(p.read_text())
+    p.write_text(edit(data) if callable(edit) else edit)
+
+
+def _set(data, value):
+    data["joints"]["SpineMid"] = value
+    return json.dumps(data)
+
+
+def _write_png(path: Path, array, mode=None):
+    from PIL import Image
+
+    Image.fromarray(array, mode=mode).save(path) if mode else Image.fromarray(array).save(path)
+
+
+def _depth(cap: Path, k: int = 1):
+    from PIL import Image
+
+    return np.asarray(Image.open(cap / "poses" / f"depth_{k:04d}.png")).astype(np.uint16)
+
+
+def _all_frames(cap: Path, fn):
+    for p in sorted((cap / "poses").glob("depth_*.png")):
+        from PIL import Image
+
+        a = np.asarray(Image.open(p)).astype(np.uint16)
+        Image.fromarray(fn(a)).save(p)
+
+
+def _kinect_as_opencv(d):
+    from depth_pose.core import skeleton as sk
+
+    d["joints"] = {k: [round(float(c), 6) for c in sk.opencv_to_kinect(np.asarray(v, float))]
+                   for k, v in d["joints"].items()}
+    return json.dumps(d)
+
+
+def _behind(d):
+    d["joints"] = {k: [v[0], v[1], -v[2]] for k, v in d["joints"].items()}
+    return json.dumps(d)
+
+
+#: (name, how the capture is broken: fn(capture) or None, extra fit arguments or a tag)
+CASES = [
+    ("missing capture", "missing", []),
+    ("no turntable and no --rig", lambda c: shutil.rmtree(c / "turntable"), ["norig"]),
+    ("corrupt PNG (frame 1)", lambda c: (c / "poses" / "depth_0001.png").write_bytes(
+        (c / "poses" / "depth_0001.png").read_bytes()[:300]), []),
+    ("8-bit PNG (frame 1)", lambda c: _write_png(c / "poses" / "depth_0001.png",
+                                                  (_depth(c) // 256).astype(np.uint8)), []),
+    ("RGB PNG (frame 1)", lambda c: _write_png(c / "poses" / "depth_0001.png", np.repeat(
+        (_depth(c) // 256).astype(np.uint8)[..., None], 3, axis=2)), []),
+    ("other size (frame 1, 320x240)", lambda c: _write_png(
+        c / "poses" / "depth_0001.png", _depth(c)[:240, :320].copy()), []),
+    ("all zero (frame 1)", lambda c: _write_png(c / "poses" / "depth_0001.png",
+                                                 np.zeros_like(_depth(c))), []),
+    ("other unit (all frames in 0.1 mm, intrinsics say mm)",
+     lambda c: _all_frames(c, lambda a: np.minimum(a.astype(np.uint32) * 10, 65535)
+                           .astype(np.uint16)), []),
+    ("truncated skeleton (frame 1)", lambda c: _edit_skeleton(c, '{"convention": "opencv", "jo'), []),
+    ("NaN joint (frame 1)", lambda c: _edit_skeleton(c, lambda d: _set(d, [float("nan")] * 3)
+                                                      .replace("NaN", "NaN")), []),
+    ("inf joint (frame 1)", lambda c: _edit_skeleton(c, lambda d: json.dumps(d).replace(
+        json.dumps(d["joints"]["SpineMid"][0]), "Infinity", 1)), []),
+    ("unknown joint names (frame 1)", lambda c: _edit_skeleton(
+        c, lambda d: json.dumps({**d, "joints": {f"J{k}": v for k, v in
+                                                 enumerate(d["joints"].values())}})), []),
+    ("skeleton behind the camera (frame 1)", lambda c: _edit_skeleton(c, _behind), []),
+    ("kinect-convention skeleton labelled opencv (frame 1)",
+     lambda c: _edit_skeleton(c, _kinect_as_opencv), []),
+    ("existing OUT without --overwrite", None, ["nooverwrite"]),
+    ("kill -9 then --resume", None, ["kill"]),
+]
+
+
+def prepare(case, base: Path, cap: Path, rig: Path, earlier: Path):
+    """(argv for fit, OUT): a broken copy of the capture, OUT holding an earlier run's
+    results (copied from ``earlier``) and a user file, the fit command to run."""
+    name, breaker, tags = case
+    work = base / name.split(" (")[0].replace(" ", "_").replace("-", "_")
+    c = work / "cap"
+    shutil.copytree(cap, c)
+    out = work / "out"
+    shutil.copytree(earlier, out)
+    (out / "my_notes.txt").write_text("the user's own file")
+    argv = ["fit", str(c), "--out", str(out), "--no-scene", "--quiet"]
+    if "norig" not in tags:
+        argv += ["--rig", str(rig)]
+    if breaker == "missing":
+        argv[1] = str(work / "no_such_capture")
+    elif callable(breaker):
+        breaker(c)
+    if "nooverwrite" not in tags and "kill" not in tags:
+        argv.append("--overwrite")
+    return argv, out
+
+
+def _fingerprint(folder: Path) -> dict:
+    import hashlib
+
+    return {p.relative_to(folder).as_posix(): hashlib.sha1(p.read_bytes()).hexdigest()
+            for p in sorted(folder.rglob("*")) if p.is_file()}
+
+
+def outcome(before: dict, out: Path) -> str:
+    """What became of OUT's earlier files."""
+    after = _fingerprint(out) if out.is_dir() else {}
+    if "my_notes.txt" not in after:
+        return "LOST: the user's file"
+    same = [k for k in before if after.get(k) == before[k]]
+    if len(same) == len(before):
+        return "kept, unchanged"
+    if "results.json" in after:
+        return "replaced by the new run (--overwrite); user's file kept"
+    return f"LOST: {sorted(set(before) - set(same))[:3]}"
+
+
+@pytest.fixture(scope="session")
+def bad_setup(tmp_path_factory):
+    """(capture, rig, an earlier results folder) from test_batch's small capture."""
+    from test_batch import make_rig_folder
+
+    from depth_pose import cli
+    from depth_pose.core import synth
+
+    base = tmp_path_factory.mktemp("badsrc")
+    cap, truth = synth.write_synthetic_capture(base / "cap", seed=11, turntable_frames=1,
+                                               pose_frames=3)
+    rig = make_rig_folder(truth, base / "rig")
+    earlier = base / "earlier"
+    assert cli.main(["fit", str(cap), "--out", str(earlier), "--rig", str(rig), "--no-scene",
+                     "--quiet"]) == 0
+    return cap, rig, earlier
+
+
+#: the exit code each case must give (README "Command line"): 1 the job cannot be done,
+#: 2 a pose frame failed and the others were fitted, 0 every frame fitted
+EXPECTED = {
+    "missing capture": 1, "no turntable and no --rig": 1, "corrupt PNG (frame 1)": 2,
+    "8-bit PNG (frame 1)": 1, "RGB PNG (frame 1)": 1, "other size (frame 1, 320x240)": 1,
+    "all zero (frame 1)": 2, "truncated skeleton (frame 1)": 0, "NaN joint (frame 1)": 0,
+    "inf joint (frame 1)": 0, "unknown joint names (frame 1)": 0,
+    "existing OUT without --overwrite": 1,
+}
+
+
+@pytest.mark.parametrize("case", [c for c in CASES if c[0] in EXPECTED], ids=lambda c: c[0])
+def test_bad_input(case, bad_setup, tmp_path, capsys):
+    """Exit code as README says, one line naming the problem, no traceback, and OUT's
+    earlier results never lost by a run that could not start."""
+    from depth_pose import cli
+
+    cap, rig, earlier = bad_setup
+    argv, out = prepare(case, tmp_path, cap, rig, earlier)
+    before = _fingerprint(out)
+    capsys.readouterr()
+    code = cli.main(argv)
+    captured = capsys.readouterr()
+    assert code == EXPECTED[case[0]], (captured.out, captured.err)
+    assert "Traceback" not in captured.err
+    fate = outcome(before, out)
+    assert not fate.startswith("LOST"), fate
+    if code == 1:
+        assert fate == "kept, unchanged"
+        assert captured.err.count("\n") == 1 and captured.err.startswith("depth_pose: error: ")
+    if code == 2:
+        entries = json.loads((out / "results.json").read_text())["frames"]
+        assert [("error" in e) for e in entries] == [False, True, False]
+
+
+# ---- the table (python tests/test_reliability.py) -----------------------------------------
+
+def _run(argv, env):
+    import subprocess
+
+    p = subprocess.run([sys.executable, "-m", "depth_pose", *argv], env=env,
+                       capture_output=True, text=True, timeout=600)
+    lines = [l for l in (p.stderr + p.stdout).splitlines() if l.strip()]
+    errs = [l for l in lines if "error" in l or "failed" in l or "warning" in l]
+    return p.returncode, (errs or lines[-1:] or [""]), lines
+
+
+def print_table() -> None:
+    import os
+    import signal
+    import subprocess
+    import tempfile
+    import time
+
+    sys.path.insert(0, str(Path(__file__).parent))
+    from test_batch import make_rig_folder
+
+    from depth_pose.core import synth
+
+    base = Path(tempfile.mkdtemp(prefix="bad_inputs_"))
+    src = base / "src"
+    src.mkdir()
+    (src / "depth_pose").symlink_to(ROOT, target_is_directory=True)
+    env = dict(os.environ, PYTHONPATH=str(src))
+    cap, truth = synth.write_synthetic_capture(base / "cap", seed=11, turntable_frames=1,
+                                               pose_frames=3)
+    rig = make_rig_folder(truth, base / "rig")
+    earlier = base / "earlier"
+    _run(["fit", str(cap), "--out", str(earlier), "--rig", str(rig), "--no-scene", "--quiet"],
+         env)
+    print("| bad input | what the user sees | exit | OUT's earlier files |")
+    print("|---|---|---|---|")
+    for case in CASES:
+        argv, out = prepare(case, base / "cases", cap, rig, earlier)
+        before = _fingerprint(out)
+        if "kill" in case[2]:
+            shutil.rmtree(out)
+            long = base / "cases" / "long"
+            from test_batch import lengthen
+            lengthen(cap, 12, long)
+            argv = ["fit", str(long), "--out", str(out), "--rig", str(rig), "--no-scene",
+                    "--quiet"]
+            proc = subprocess.Popen([sys.executable, "-m", "depth_pose", *argv], env=env,
+                                    stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+            while proc.poll() is None:
+                try:
+                    if len(json.loads((out / "results.json").read_text())["frames"]) >= 3:
+                        break
+                except (OSError, ValueError):
+                    pass
+                time.sleep(0.05)
+            proc.send_signal(signal.SIGKILL)
+            proc.wait()
+            kept = json.loads((out / "results.json").read_text())["frames"]
+            code, shown, lines = _run(argv + ["--resume"], env)
+            after = json.loads((out / "results.json").read_text())["frames"]
+            same = all(after[f["frame"]]["joints"] == f["joints"] for f in kept)
+            shown = [l for l in lines if "resumed" in l or "fitted" in l][-2:]
+            fate = (f"{len(kept)} frames fitted before the kill kept as they were: {same}; "
+                    f"{len(after)} of 12 after")
+        else:
+            code, shown, _ = _run(argv, env)
+            fate = outcome(before, out)
+        line = " / ".join(s.replace(str(base), "…").replace("|", "\\|") for s in shown[:2])
+        print(f"| {case[0]} | `{line}` | {code} | {fate} |", flush=True)
+    shutil.rmtree(base, ignore_errors=True)
+
+
+if __name__ == "__main__":
+    print_table()
