@@ -69,14 +69,39 @@ def lengthen(capture: Path, frames: int, out: Path) -> Path:
     return out
 
 
-def run_child(argv: list[str], env: dict) -> tuple[int, float, float, str]:
-    """(exit code, seconds, peak RSS MiB, last stdout line) of one child process."""
+def _vm_rss_mib(pid: int) -> float | None:
+    try:
+        for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+            if line.startswith("VmRSS:"):
+                return int(line.split()[1]) / 1024.0
+    except OSError:
+        return None
+    return None
+
+
+def run_child(argv: list[str], env: dict, samples: list | None = None
+              ) -> tuple[int, float, float, str]:
+    """(exit code, seconds, peak RSS MiB, last stdout line) of one child process;
+    ``samples`` gets (seconds, current RSS MiB) every 0.5 s while it runs."""
+    import threading
+
     t0 = time.perf_counter()
     proc = subprocess.Popen(argv, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
                             text=True)
+    stop = threading.Event()
+
+    def sample():
+        while not stop.wait(0.5):
+            rss = _vm_rss_mib(proc.pid)
+            if rss is not None and samples is not None:
+                samples.append((time.perf_counter() - t0, rss))
+    th = threading.Thread(target=sample, daemon=True)
+    th.start()
     out_lines = []
     for line in proc.stdout:
         out_lines.append(line.rstrip())
+    stop.set()
+    th.join()
     _, status, usage = os.wait4(proc.pid, 0)
     proc.returncode = os.waitstatus_to_exitcode(status)
     seconds = time.perf_counter() - t0
@@ -88,19 +113,23 @@ def bench_memory(tmp: Path, counts, max_iterations: int) -> None:
     cap, rig = make_source(tmp)
     env = dict(os.environ, PYTHONPATH=str(_src_dir(tmp)))
     print(f"fit --rig --no-scene --max-iterations {max_iterations}, one child per run")
-    print(f"{'frames':>7} {'peak RSS MiB':>13} {'seconds':>8} {'s/frame':>8} "
-          f"{'results.json KiB':>17} {'fit_state KiB':>14}  exit")
+    print("highest RSS (VmRSS, sampled every 0.5 s) up to 25/50/75/100% of the run's time")
+    print(f"{'frames':>7} {'peak RSS MiB':>13} {'RSS 25/50/75/100% MiB':>24} {'seconds':>8} "
+          f"{'s/frame':>8} {'results.json KiB':>17} {'fit_state KiB':>14}  exit")
     for n in counts:
         capture = lengthen(cap, n, tmp / f"long{n}")
         out = tmp / f"out{n}"
+        samples = []
         code, sec, rss, last = run_child(
             [sys.executable, "-m", "depth_pose", "fit", str(capture), "--out", str(out),
              "--rig", str(rig), "--no-scene", "--quiet", "--max-iterations",
-             str(max_iterations)], env)
+             str(max_iterations)], env, samples)
         res_kib = (out / "results.json").stat().st_size / 1024
         st_kib = (out / "fit_state.json").stat().st_size / 1024
-        print(f"{n:7d} {rss:13.1f} {sec:8.1f} {sec / n:8.3f} {res_kib:17.0f} {st_kib:14.0f}  "
-              f"{code}  ({last})", flush=True)
+        curve = "/".join(f"{max([r for t, r in samples if t <= q * sec] or [0]):.0f}"
+                         for q in (0.25, 0.5, 0.75, 1.0))
+        print(f"{n:7d} {rss:13.1f} {curve:>24} {sec:8.1f} {sec / n:8.3f} {res_kib:17.0f} "
+              f"{st_kib:14.0f}  {code}  ({last})", flush=True)
         shutil.rmtree(out / "completed", ignore_errors=True)     # disk: ~0.8 MB per frame
 
 

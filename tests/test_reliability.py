@@ -45,11 +45,11 @@ def _call_name(node: ast.Call) -> str:
 
 def unsafe_calls(path: Path) -> list[str]:
     """Where a file could unpickle or evaluate data: np.load without allow_pickle=False,
-    pickle-like imports, eval/exec, np.fromstring/load of object arrays."""
+    pickle-like imports, eval/exec."""
     bad = []
     tree = ast.parse(path.read_text(encoding="utf-8"), str(path))
     for node in ast.walk(tree):
-        where = f"{path.relative_to(ROOT)}:{getattr(node, 'lineno', 0)}"
+        where = f"{path.name}:{getattr(node, 'lineno', 0)}"
         if isinstance(node, ast.Import):
             names = [a.name.split(".")[0] for a in node.names]
         elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
@@ -73,14 +73,11 @@ def unsafe_calls(path: Path) -> list[str]:
 
 def test_the_scan_finds_what_it_looks_for(tmp_path):
     """The scan itself: a file with each unsafe call is caught (the test can fail)."""
-    f = ROOT / "tests" / "_scan_probe_tmp.py"
+    f = tmp_path / "probe.py"
     f.write_text("import pickle\nimport numpy as np\nnp.load('x')\n"
                  "np.load('y', allow_pickle=True)\nnp.load('z', allow_pickle=False)\n"
                  "eval('1')\n", encoding="utf-8")
-    try:
-        found = unsafe_calls(f)
-    finally:
-        f.unlink()
+    found = unsafe_calls(f)
     assert [m.split(": ", 1)[1] for m in found] == [
         "imports pickle", "np.load without allow_pickle=False",
         "np.load without allow_pickle=False", "calls eval"]
@@ -383,3 +380,77 @@ def print_table() -> None:
 
 if __name__ == "__main__":
     print_table()
+
+
+# ---- inside Blender: a failing operator leaves the scene as it was ------------------------
+
+def _scene_snapshot(bpy):
+    """Names of every data-block kind the operators make, the frame range and each
+    object's action: what a failed operator must leave alone."""
+    data = bpy.data
+    snap = {kind: sorted(x.name for x in getattr(data, kind))
+            for kind in ("objects", "meshes", "collections", "actions", "armatures",
+                         "materials", "node_groups", "pointclouds")
+            if hasattr(data, kind)}
+    sc = bpy.context.scene
+    snap["frames"] = (sc.frame_start, sc.frame_end, sc.frame_current)
+    snap["actions_of"] = sorted((o.name, o.animation_data.action.name if o.animation_data
+                                 and o.animation_data.action else None) for o in data.objects)
+    return snap
+
+
+def _addon_files():
+    skip = {"__pycache__", ".pytest_cache", ".git", ".venv"}
+    return sorted(p.relative_to(ROOT).as_posix() for p in ROOT.rglob("*")
+                  if p.is_file() and not skip & set(p.relative_to(ROOT).parts))
+
+
+def test_failing_operators_leave_the_scene_and_the_addon_folder_alone(bpy, scene, addon,
+                                                                        bad_setup, tmp_path,
+                                                                        capsys):
+    """A good import and a rig (with the user's own cube), then each stage failing on a
+    broken capture: every operator returns CANCELLED with one error and the scene's
+    data, frame range and animation are as before; the add-on folder gets no file."""
+    import importlib
+
+    from conftest import RIG_FLOOR  # noqa: F401  (conftest's rig is in camera space)
+    from depth_pose.core import world
+
+    glue = importlib.import_module(addon.__name__ + ".bpy_glue")
+    cap = bad_setup[0]
+    files_before = _addon_files()
+    s = scene.depth_pose
+    s.capture_dir = str(cap)
+    s.import_stride = 8
+    assert bpy.ops.depth_pose.import_capture() == {'FINISHED'}
+    bpy.ops.mesh.primitive_cube_add()
+    bpy.context.active_object.name = "users_cube"
+    # a rig of the capture's true body (no reconstruction needed)
+    from depth_pose.core.rigfolder import read_rig_folder
+    rig = read_rig_folder(bad_setup[1]).rig
+    glue.build_rig(bpy.context, rig, world.camera_to_world(
+        (np.array([0.0, -1.0, 0.0]), 1.0)))
+    before = _scene_snapshot(bpy)
+    assert "users_cube" in before["objects"]
+
+    broken = tmp_path / "broken"
+    shutil.copytree(cap, broken)
+    (broken / "intrinsics.json").write_text("{ torn")
+    zero = tmp_path / "zero"            # readable but empty pose frames: nothing to fit
+    shutil.copytree(cap, zero)
+    for p in (zero / "poses").glob("depth_*.png"):
+        _write_png(p, np.zeros_like(_depth(zero, 0)))
+    for p in (zero / "poses").glob("skeleton_*.json"):
+        p.unlink()
+    s.output_dir = str(tmp_path / "out")
+    for folder, op, why in ((broken, bpy.ops.depth_pose.import_capture, "intrinsics.json"),
+                            (broken, bpy.ops.depth_pose.reconstruct_body, "intrinsics.json"),
+                            (broken, bpy.ops.depth_pose.fit_poses, "intrinsics.json"),
+                            (zero, bpy.ops.depth_pose.fit_poses, "could be fitted")):
+        s.capture_dir = str(folder)
+        # an operator that reports an ERROR raises RuntimeError through bpy.ops
+        with pytest.raises(RuntimeError) as exc:
+            op()
+        assert why in str(exc.value), (op, str(exc.value))
+        assert _scene_snapshot(bpy) == before, op
+    assert _addon_files() == files_before
