@@ -228,13 +228,14 @@ class BatchReport:
 
 
 def in_blender() -> bool:
-    """True inside Blender, where ``sys.executable`` cannot run a worker process."""
+    """True inside the Blender program (not the bpy module, whose binary_path is ""):
+    there ``sys.executable`` is Blender (before 2.91) or its bundled Python, neither of
+    which can import the extension (``bl_ext.*`` exists only in Blender's process)."""
     if "bpy" not in sys.modules:
         return False
     try:
         import bpy
-        return bool(getattr(bpy.app, "binary_path", "")) and \
-            Path(bpy.app.binary_path).resolve() == Path(sys.executable).resolve()
+        return bool(getattr(bpy.app, "binary_path", ""))
     except Exception:
         return False
 

@@ -202,3 +202,18 @@ def test_ctrl_c_stops_cleanly_and_the_next_run_finishes(small, tmp_path):
     after = json.loads((out / "p" / "results.json").read_text())["frames"]
     for f in fitted_before:
         assert after[f["frame"]]["joints"] == f["joints"]
+
+
+def test_inside_blender_jobs_run_in_this_process(small, tmp_path, monkeypatch):
+    """In Blender (``blender -b -c depth_pose batch ... --jobs 2``) no worker is started:
+    the captures run in Blender's process, and the report says so."""
+    from depth_pose.core.pipeline import PipelineSettings
+
+    cap, rig = small
+    shutil.copytree(cap, tmp_path / "root" / "one")
+    monkeypatch.setattr(batch, "in_blender", lambda: True)
+    monkeypatch.setattr(batch, "ProcessPoolExecutor", None)      # would fail if used
+    rep = batch.run_batch(tmp_path / "root", tmp_path / "out", PipelineSettings(), jobs=2,
+                          rig=rig)
+    assert rep.jobs == 1 and any("inside Blender" in n for n in rep.notes)
+    assert [(r.capture, r.status, r.fitted) for r in rep.rows] == [("one", batch.DONE, POSES)]
