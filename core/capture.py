@@ -190,8 +190,9 @@ _UNIT_SCALE = {"m": 1.0, "mm": 0.001, "cm": 0.01}
 def read_skeleton(path: Path) -> Skeleton:
     """Read a tracker skeleton file in either camera convention.
 
-    Joints that are null, NaN or malformed are dropped (listed in ``dropped``), as
-    untracked; a file with no usable joint at all is an error.
+    Joints that are null, NaN, malformed or on/behind the camera plane (z <= 0 in
+    OpenCV camera space) are dropped (listed in ``dropped``), as untracked; a file with
+    no usable joint at all is an error.
     """
     path = Path(path)
     data = _read_json(path)
@@ -228,6 +229,9 @@ def read_skeleton(path: Path) -> Skeleton:
             continue
         if convention == "kinect":
             p = sk.kinect_to_opencv(p)
+        if p[2] <= 0:               # on or behind the camera's plane: no camera saw it there
+            dropped.append(name)
+            continue
         kinect[name] = p
     unknown = sorted(set(kinect) - set(sk.KINECT_V2_JOINTS))
     if unknown:
@@ -236,7 +240,8 @@ def read_skeleton(path: Path) -> Skeleton:
                              "OpenPose skeletons with 'import SOURCE --skeleton FILE'")
     joints = sk.joints_from_kinect(kinect)
     if not np.isfinite(joints).any():
-        what = "all its joints are NaN or null" if dropped else "it lists no joints"
+        what = "all its joints are NaN, null or behind the camera (z <= 0; is the " \
+            "convention right?)" if dropped else "it lists no joints"
         raise DepthPoseError(f"{path}: no usable joint ({what}); delete the file to fit this "
                              "frame without a tracker start, or re-export the skeleton")
     return Skeleton(joints=joints, kinect_joints=kinect, dropped=tuple(sorted(dropped)))

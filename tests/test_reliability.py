@@ -278,6 +278,7 @@ EXPECTED = {
     "all zero (frame 1)": 2, "truncated skeleton (frame 1)": 0, "NaN joint (frame 1)": 0,
     "inf joint (frame 1)": 0, "unknown joint names (frame 1)": 0,
     "existing OUT without --overwrite": 1,
+    "skeleton behind the camera (frame 1)": 0,   # was a crash (NaN in results.json)
 }
 
 
@@ -454,3 +455,17 @@ def test_failing_operators_leave_the_scene_and_the_addon_folder_alone(bpy, scene
         assert why in str(exc.value), (op, str(exc.value))
         assert _scene_snapshot(bpy) == before, op
     assert _addon_files() == files_before
+
+
+def test_joints_behind_the_camera_are_dropped(tmp_path):
+    from depth_pose.core.capture import read_skeleton
+    from depth_pose.core.errors import DepthPoseError
+
+    p = tmp_path / "skeleton_0000.json"
+    p.write_text(json.dumps({"convention": "opencv", "joints": {
+        "SpineBase": [0.0, 0.0, 2.0], "Head": [0.0, -0.7, -2.0], "Neck": [0.0, -0.6, 0.0]}}))
+    skel = read_skeleton(p)
+    assert skel.dropped == ("Head", "Neck") and set(skel.kinect_joints) == {"SpineBase"}
+    p.write_text(json.dumps({"convention": "opencv", "joints": {"Head": [0.0, -0.7, -2.0]}}))
+    with pytest.raises(DepthPoseError, match="behind the camera"):
+        read_skeleton(p)
