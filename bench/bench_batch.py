@@ -109,10 +109,12 @@ def run_child(argv: list[str], env: dict, samples: list | None = None
     return proc.returncode, seconds, rss_mib, (out_lines[-1] if out_lines else "")
 
 
-def bench_memory(tmp: Path, counts, max_iterations: int) -> None:
+def bench_memory(tmp: Path, counts, max_iterations: int, smooth: float = 0.0) -> None:
     cap, rig = make_source(tmp)
     env = dict(os.environ, PYTHONPATH=str(_src_dir(tmp)))
-    print(f"fit --rig --no-scene --max-iterations {max_iterations}, one child per run")
+    extra = ["--smooth", str(smooth)] if smooth else []
+    print(f"fit --rig --no-scene --max-iterations {max_iterations} {' '.join(extra)}, one "
+          "child per run")
     print("highest RSS (VmRSS, sampled every 0.5 s) up to 25/50/75/100% of the run's time")
     print(f"{'frames':>7} {'peak RSS MiB':>13} {'RSS 25/50/75/100% MiB':>24} {'seconds':>8} "
           f"{'s/frame':>8} {'results.json KiB':>17} {'fit_state KiB':>14}  exit")
@@ -123,7 +125,7 @@ def bench_memory(tmp: Path, counts, max_iterations: int) -> None:
         code, sec, rss, last = run_child(
             [sys.executable, "-m", "depth_pose", "fit", str(capture), "--out", str(out),
              "--rig", str(rig), "--no-scene", "--quiet", "--max-iterations",
-             str(max_iterations)], env, samples)
+             str(max_iterations), *extra], env, samples)
         res_kib = (out / "results.json").stat().st_size / 1024
         st_kib = (out / "fit_state.json").stat().st_size / 1024
         curve = "/".join(f"{max([r for t, r in samples if t <= q * sec] or [0]):.0f}"
@@ -191,13 +193,15 @@ def main() -> None:
     ap.add_argument("--frames", type=int, nargs="*", default=None)
     ap.add_argument("--captures", type=int, default=4)
     ap.add_argument("--max-iterations", type=int, default=None)
+    ap.add_argument("--smooth", type=float, default=0.0, help="--memory: fit --smooth FRAMES")
     ap.add_argument("--keep", type=Path, default=None, help="work folder to keep")
     args = ap.parse_args()
     tmp = args.keep or Path(tempfile.mkdtemp(prefix="bench_batch_"))
     tmp.mkdir(parents=True, exist_ok=True)
     try:
         if args.memory:
-            bench_memory(tmp, args.frames or [50, 200, 900], args.max_iterations or 5)
+            bench_memory(tmp, args.frames or [50, 200, 900], args.max_iterations or 5,
+                         args.smooth)
         if args.results_cost:
             bench_results_cost(tuple(args.frames or (50, 200, 900)))
         if args.fps:
