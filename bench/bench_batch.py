@@ -174,7 +174,7 @@ def bench_fps(tmp: Path, captures: int, frames: int, max_iterations: int | None)
     extra = ["--max-iterations", str(max_iterations)] if max_iterations else []
     print(f"batch of {captures} captures x {frames} pose frames, --rig"
           + (f", --max-iterations {max_iterations}" if extra else ""))
-    print(f"{'jobs':>5} {'seconds':>8} {'frames/s':>9} {'peak RSS MiB (largest child)':>29}  exit")
+    print(f"{'jobs':>5} {'seconds':>8} {'frames/s':>9} {'peak RSS MiB (batch process)':>29}  exit")
     for jobs in (1, 2):
         out = tmp / f"bout{jobs}"
         t0 = time.perf_counter()
