@@ -231,11 +231,9 @@ def in_blender() -> bool:
     """True inside the Blender program (not the bpy module, whose binary_path is ""):
     there ``sys.executable`` is Blender (before 2.91) or its bundled Python, neither of
     which can import the extension (``bl_ext.*`` exists only in Blender's process)."""
-    if "bpy" not in sys.modules:
-        return False
+    bpy = sys.modules.get("bpy")         # core never imports bpy: only look at it
     try:
-        import bpy
-        return bool(getattr(bpy.app, "binary_path", ""))
+        return bpy is not None and bool(getattr(bpy.app, "binary_path", ""))
     except Exception:
         return False
 
