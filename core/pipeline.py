@@ -19,7 +19,7 @@ import numpy as np
 from . import skeleton as sk
 from .capture import Capture, FrameFiles, open_capture
 from .errors import DepthPoseError
-from .fit import FitModel, FitSettings, FrameFit, fit_frame
+from .fit import FitModel, FitSettings, FrameFit, fit_frame, voxel_sample
 from .initial import choose_start
 from .results import FitState, FrameResult, ResultsFolder
 
@@ -274,7 +274,7 @@ def fit_sequence(capture: Capture, rig, background, settings: PipelineSettings,
 
     model = FitModel(rig, settings.fit)
     fits: list[FrameFit | None] = []
-    frame_data: dict[int, tuple[np.ndarray, np.ndarray]] = {}     # for re-scoring smoothed poses
+    frame_data: dict[int, np.ndarray] = {}     # data samples (K, 3), for re-scoring smoothed poses
     records: dict[int, FrameResult] = {}
     previous = None
     prior_centre = None
@@ -314,6 +314,9 @@ def fit_sequence(capture: Capture, rig, background, settings: PipelineSettings,
                                  previous.pose if previous is not None else None, settings.fit)
             result = fit_frame(model, cleaned.points, start.pose, capture.intrinsics, settings.fit,
                                depth=depth, sigma_start=start.sigma_start)
+            if not (np.isfinite(result.joints).all() and np.isfinite(result.energies).all()):
+                raise DepthPoseError(f"{depth_rel}: the fit diverged (non-finite joints or "
+                                     "energy); the frame is left out")
         except DepthPoseError as exc:
             fits.append(None)
             if state is not None:
@@ -333,7 +336,9 @@ def fit_sequence(capture: Capture, rig, background, settings: PipelineSettings,
         previous = result
         prior_centre = cleaned.centroid
         if settings.smooth > 0:
-            frame_data[k] = (cleaned.points, depth)
+            # what re-scoring needs: the fit's data sample (the depth is read again from
+            # disk then), so a long sequence does not hold every frame's image and points
+            frame_data[k] = cleaned.points[voxel_sample(cleaned.points, settings.fit.data_spacing)]
         records[k] = FrameResult(
             frame=frame.index, depth=depth_rel, joints=result.joints,
             init_joints=result.init_joints, rmse_init_m=result.rmse_init, rmse_m=result.rmse,
@@ -368,7 +373,7 @@ def _smooth_sequence(model, capture, fits, frame_data, records, settings, result
     (SMOOTH_RMSE_SLACK); re-score and rewrite the frames."""
     from dataclasses import replace as dc_replace
 
-    from .fit import _energy, voxel_sample
+    from .fit import _energy
     from .temporal import clean_motion
 
     rest = model.rig.rest_joints
@@ -385,8 +390,8 @@ def _smooth_sequence(model, capture, fits, frame_data, records, settings, result
         smoothed, lost = clean_motion([fits[k].pose for k in run], settings.smooth, fps,
                                       np.array([fits[k].rmse for k in run]), return_lost=True)
         for k, pose, bridged in zip(run, smoothed, lost):
-            points, depth = frame_data[k]
-            data = points[voxel_sample(points, settings.fit.data_spacing)]
+            data = frame_data[k]
+            depth = capture.depth(capture.poses[k])
 
             def rmse_of(p):
                 return float(np.sqrt(_energy(model, sk.skinning_transforms(rest, p), data,

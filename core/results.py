@@ -9,6 +9,7 @@ Meshes are binary PLY, written with numpy, read through plyfile.
 """
 from __future__ import annotations
 
+import json
 import math
 import os
 import shutil
@@ -214,7 +215,31 @@ class ResultsFolder:
         return path
 
     def _flush(self) -> None:
-        _write_json_atomic(self.root / RESULTS_JSON, self.results.to_json())
+        """Rewrite results.json atomically; each frame's entry is serialised once (when it
+        is added), so a frame costs one string join, not a re-encoding of every frame."""
+        cache = self.__dict__.setdefault("_frame_text", {})
+        texts = []
+        for f in self.results.frames:
+            if cache.get(f.frame, (None,))[0] is not f:
+                cache[f.frame] = (f, json.dumps(f.to_json(), allow_nan=False))
+            texts.append(cache[f.frame][1])
+        head = Results(self.results.model_vertices, self.results.rest_joints,
+                       skeleton=self.results.skeleton, extra=self.results.extra).to_json()
+        head.pop("frames")
+        text = json.dumps(head, indent=1, allow_nan=False)[:-2] + ',\n "frames": [\n  ' \
+            + ",\n  ".join(texts) + "\n ]\n}\n"
+        _write_text_atomic(self.root / RESULTS_JSON, text)
+
+
+def _write_text_atomic(path: Path, text: str) -> None:
+    """Write text through a temporary file, fsync and an atomic rename: never torn."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
+    with open(tmp, "w", encoding="utf-8") as fh:
+        fh.write(text)
+        fh.flush()
+        os.fsync(fh.fileno())
+    os.replace(tmp, path)
 
 
 class FitState:
@@ -255,11 +280,19 @@ class FitState:
         self.write()
 
     def write(self) -> None:
-        poses = {str(k): {"rotations": np.round(np.asarray(p.rotations), 12).reshape(-1, 9).tolist(),
-                          "root_translation": np.round(np.asarray(p.root_translation), 12).tolist()}
-                 for k, p in sorted(self.poses.items())}
-        _write_json_atomic(self.path, {"format": FIT_STATE_FORMAT, "version": 1,
-                                       "settings": self.settings, "poses": poses})
+        """Rewrite the file atomically; each pose is serialised once."""
+        cache = self.__dict__.setdefault("_pose_text", {})
+        texts = []
+        for k, p in sorted(self.poses.items()):
+            if cache.get(k, (None,))[0] is not p:
+                entry = {"rotations": np.round(np.asarray(p.rotations), 12).reshape(-1, 9).tolist(),
+                         "root_translation": np.round(np.asarray(p.root_translation), 12).tolist()}
+                cache[k] = (p, f'"{k}": ' + json.dumps(entry, allow_nan=False))
+            texts.append(cache[k][1])
+        head = json.dumps({"format": FIT_STATE_FORMAT, "version": 1, "settings": self.settings},
+                          indent=1, allow_nan=False)[:-2]
+        _write_text_atomic(self.path, head + ',\n "poses": {\n  ' + ",\n  ".join(texts)
+                           + "\n }\n}\n")
 
 
 def write_mesh_ply(path: Path, vertices: np.ndarray, faces: np.ndarray) -> None:

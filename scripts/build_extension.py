@@ -93,7 +93,7 @@ PIP_PLATFORMS = {
 }
 NEVER = ("numpy",)  # Blender's own; bundling it would replace Blender's
 
-STAGE_IGNORE = (".git", ".venv", "__pycache__", "dist", "wheels", "example", "build",
+STAGE_IGNORE = (".git", ".venv", ".venv-*", "__pycache__", "dist", "wheels", "example", "build",
                 "tests", "bench", ".pytest_cache", ".ci", "*.pyc", "*.blend1", "*.zip")
 
 

@@ -30,8 +30,8 @@ NOT_SHIPPED = ("tests", "bench", "scripts", ".venv", "dist", "build", "example",
 def _shipped_sources():
     for p in sorted(ROOT.rglob("*.py")):
         rel = p.relative_to(ROOT)
-        if rel.parts[0] not in NOT_SHIPPED:
-            yield p
+        if rel.parts[0] not in NOT_SHIPPED and not rel.parts[0].startswith("."):
+            yield p                               # hidden folders (.venv-numpy2) never ship
 
 
 def _call_name(node: ast.Call) -> str:
