@@ -294,13 +294,16 @@ class Capture:
 
 def open_capture(root: Path, require_turntable: bool = True,
                  require_poses: bool = True, sensor: Intrinsics | None = None,
-                 check_headers: bool = True) -> Capture:
+                 check_headers: bool | str = True) -> Capture:
     """Open and check a capture folder: layout, frame numbering, PNG headers vs intrinsics.
 
     Reads only the PNG headers here (fast); pixel data is read per frame later.
     ``sensor``: the intrinsics to assume where the folder has no intrinsics.json (a
     preset of ``core.sensors``; default the contract's Kinect v2). ``check_headers``
-    False leaves every frame's check to its read (``check`` lists all bad files).
+    False leaves every frame's check to its read (``check`` lists all bad files);
+    ``"any"`` refuses the capture only when no frame of a sequence is readable as the
+    intrinsics say (the others are left to their reads: a run gives each an error entry
+    and goes on).
     """
     root = Path(root)
     if not root.is_dir():
@@ -321,7 +324,20 @@ def open_capture(root: Path, require_turntable: bool = True,
     capture = Capture(root=root, intrinsics=intrinsics, turntable=sequences[TURNTABLE],
                       poses=sequences[POSES],
                       intrinsics_file=intr_path if intr_path.exists() else None)
-    if check_headers:
+    if check_headers == "any":
+        for frames in (capture.turntable, capture.poses):
+            first_error = None
+            for frame in frames:
+                try:
+                    _check_png_header(frame.depth, intrinsics)
+                    break
+                except DepthPoseError as exc:
+                    first_error = first_error or exc
+            else:
+                if first_error is not None:
+                    raise DepthPoseError(f"no frame of {frames[0].depth.parent} can be read as "
+                                         f"the intrinsics say; the first: {first_error}")
+    elif check_headers:
         for frame in capture.turntable + capture.poses:
             _check_png_header(frame.depth, intrinsics)
     return capture

@@ -82,7 +82,7 @@ def run_pipeline(capture_dir: Path, out_dir: Path, settings: PipelineSettings = 
     messages: list[str] = []
     if resume and _has_started_run(out_dir):
         return _resume(capture_dir, out_dir, settings, progress, messages, t0)
-    capture = open_capture(capture_dir, require_turntable=rig_dir is None)
+    capture = open_capture(capture_dir, require_turntable=rig_dir is None, check_headers="any")
     if rig_dir is not None:
         if Path(rig_dir).resolve() == Path(out_dir).resolve():
             raise DepthPoseError(f"{out_dir}: is the rig folder itself; choose another --out "
@@ -161,7 +161,7 @@ def _resume(capture_dir, out_dir, settings, progress, messages, t0) -> "Pipeline
         raise DepthPoseError(f"{out_dir / FIT_STATE_JSON}: the run was made with other "
                              f"settings ({', '.join(changed)} differ); resume with the same "
                              "options, or start again with --overwrite")
-    capture = open_capture(capture_dir, require_turntable=False)
+    capture = open_capture(capture_dir, require_turntable=False, check_headers="any")
     rig = read_rig_folder(out_dir, weights=settings.weights).rig   # the run's own, as it is
     results = ResultsFolder.reopen(out_dir)
     done = {f.frame: f for f in results.results.frames

@@ -211,7 +211,16 @@ def _reconstruct(capture: Capture, settings: ReconstructSettings,
     tick(0.0, f"cleaning {len(chosen)} of {len(frames)} turntable frames")
     spread = [chosen[int(j)] for j in np.linspace(0, len(chosen) - 1,
                                                   min(settings.background_frames, len(chosen)))]
-    depths = {i: capture.depth(frames[i]) for i in spread}
+    depths, unreadable = {}, {}
+    for i in spread:                     # an unreadable frame is left out, not fatal
+        try:
+            depths[i] = capture.depth(frames[i])
+        except DepthPoseError as exc:
+            unreadable[i] = str(exc)
+    if not depths:
+        raise DepthPoseError(f"{capture.root / 'turntable'}: none of the frames sampled to find "
+                             f"the floor and walls can be read; the first: "
+                             f"{next(iter(unreadable.values()))}")
     readings = np.concatenate([d[d > 0] for d in depths.values()])
     median_reading = float(np.median(readings)) if len(readings) else float("nan")
     # the standard-pose tracker skeleton (turntable frame 0), if any, tells the floor
@@ -221,7 +230,7 @@ def _reconstruct(capture: Capture, settings: ReconstructSettings,
             skeleton0 = capture.skeleton(frames[0]).joints
         except DepthPoseError:
             pass
-    background = fit_background([depths[i] for i in spread], intr, settings.clean,
+    background = fit_background(list(depths.values()), intr, settings.clean,
                                 up=skeleton_up(skeleton0))
     cleaned: dict[int, FrameView] = {}
 
@@ -230,11 +239,15 @@ def _reconstruct(capture: Capture, settings: ReconstructSettings,
 
     for k, i in enumerate(chosen):
         try:
+            if i in unreadable:
+                raise DepthPoseError(unreadable[i])
             depth = depths.pop(i) if i in depths else capture.depth(frames[i])
             cleaned[i] = view(clean_frame(depth, intr, background, settings.clean, seed=i,
                                           skeleton=skeleton0 if i == 0 else None), i)
         except NoPersonError as exc:
             rejected.append((frames[i].index, f"{frames[i].depth.name}: {exc}"))
+        except DepthPoseError as exc:      # unreadable (8-bit, other size, truncated, ...)
+            rejected.append((frames[i].index, str(exc)))
         tick(0.2 * (k + 1) / len(chosen), f"cleaning {len(chosen)} of {len(frames)} turntable frames")
     if cleaned:
         # the subject turns on the spot: a "person" far from where it stands in most

@@ -353,3 +353,25 @@ def test_resume_refuses_other_settings(fitted, refit_with_rig, capsys):
     assert code == 1
     err = capsys.readouterr().err
     assert "other settings" in err and "fit" in err
+
+
+def test_an_8_bit_frame_is_one_error_entry_not_a_stopped_run(library_capture, tmp_path):
+    """Issue 14's case: one pose frame (and one turntable frame) saved as 8-bit PNG. The
+    pose frame gets an "error" entry naming its mode, the turntable frame is left out of
+    the reconstruction with a note, every other frame is fitted, exit code 2."""
+    from PIL import Image
+
+    cap = tmp_path / "cap"
+    shutil.copytree(library_capture[0], cap)
+    for png in (cap / "poses" / "depth_0002.png", cap / "turntable" / "depth_0003.png"):
+        with Image.open(png) as img:
+            eight = (np.asarray(img) // 256).astype(np.uint8)
+        Image.fromarray(eight, mode="L").save(png)
+    code, report = _fit([cap, "--out", tmp_path / "out"])
+    assert code == cli.EXIT_FRAMES_FAILED
+    data = json.loads((tmp_path / "out" / "results.json").read_text(encoding="utf-8"))
+    assert [f["frame"] for f in data["frames"]] == list(range(LIBRARY_POSES))
+    assert "16-bit" in data["frames"][2]["error"] and "depth_0002.png" in data["frames"][2]["error"]
+    assert report.fitted == LIBRARY_POSES - 1
+    recon = json.loads((tmp_path / "out" / "reconstruction.json").read_text(encoding="utf-8"))
+    assert "depth_0003.png" in json.dumps(recon)

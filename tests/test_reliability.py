@@ -274,7 +274,7 @@ def bad_setup(tmp_path_factory):
 #: 2 a pose frame failed and the others were fitted, 0 every frame fitted
 EXPECTED = {
     "missing capture": 1, "no turntable and no --rig": 1, "corrupt PNG (frame 1)": 2,
-    "8-bit PNG (frame 1)": 1, "RGB PNG (frame 1)": 1, "other size (frame 1, 320x240)": 1,
+    "8-bit PNG (frame 1)": 2, "RGB PNG (frame 1)": 2, "other size (frame 1, 320x240)": 2,
     "all zero (frame 1)": 2, "truncated skeleton (frame 1)": 0, "NaN joint (frame 1)": 0,
     "inf joint (frame 1)": 0, "unknown joint names (frame 1)": 0,
     "existing OUT without --overwrite": 1,
