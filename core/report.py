@@ -342,20 +342,27 @@ def plot_rmse(ev: Evaluation, plt=None, size=(720, 360)) -> np.ndarray:
     title = "RMSE per pose (data points to model)"
     if plt is None:
         return draw.bar_chart(labels, {"start": start, "fitted": fit}, title, "mm", size)
-    fig, ax = plt.subplots(figsize=(size[0] / 100, size[1] / 100))
-    x = np.arange(len(labels))
-    ax.bar(x - 0.2, start, 0.4, label="start", color=np.array(draw.TRACKER) / 255)
-    ax.bar(x + 0.2, fit, 0.4, label="fitted", color=np.array(draw.KEPT) / 255)
+    fig, ax = _mpl_bars(plt, labels, start, fit, title, size,
+                        rotation=45 if len(labels) > 10 else 0, fontsize=8)
     for k, r in enumerate(ev.rows):
         if r.failed:
             ax.axvspan(k - 0.5, k + 0.5, color=np.array(draw.FAIL) / 255, alpha=0.15)
             ax.text(k, 0, "failed", rotation=90, ha="center", va="bottom", color="darkred")
-    ax.set_xticks(x, labels, rotation=45 if len(labels) > 10 else 0, fontsize=8)
+    fig.tight_layout()
+    return _mpl_png(fig, plt, *size)
+
+
+def _mpl_bars(plt, labels, start, fit, title, size, rotation, fontsize):
+    """A matplotlib figure of start against fitted bars (mm) per label: (fig, ax)."""
+    fig, ax = plt.subplots(figsize=(size[0] / 100, size[1] / 100))
+    x = np.arange(len(labels))
+    ax.bar(x - 0.2, start, 0.4, label="start", color=np.array(draw.TRACKER) / 255)
+    ax.bar(x + 0.2, fit, 0.4, label="fitted", color=np.array(draw.KEPT) / 255)
+    ax.set_xticks(x, labels, rotation=rotation, fontsize=fontsize)
     ax.set_ylabel("mm")
     ax.set_title(title)
     ax.legend()
-    fig.tight_layout()
-    return _mpl_png(fig, plt, *size)
+    return fig, ax
 
 
 def plot_joints(ev: Evaluation, plt=None, size=(720, 360)) -> np.ndarray:
@@ -366,14 +373,7 @@ def plot_joints(ev: Evaluation, plt=None, size=(720, 360)) -> np.ndarray:
     title = "Joint error per joint (mean over fitted frames)"
     if plt is None:
         return draw.bar_chart(names, {"start": js, "fitted": jf}, title, "mm", size)
-    fig, ax = plt.subplots(figsize=(size[0] / 100, size[1] / 100))
-    x = np.arange(len(names))
-    ax.bar(x - 0.2, js, 0.4, label="start", color=np.array(draw.TRACKER) / 255)
-    ax.bar(x + 0.2, jf, 0.4, label="fitted", color=np.array(draw.KEPT) / 255)
-    ax.set_xticks(x, names, rotation=60, fontsize=7)
-    ax.set_ylabel("mm")
-    ax.set_title(title)
-    ax.legend()
+    fig, _ = _mpl_bars(plt, names, js, jf, title, size, rotation=60, fontsize=7)
     fig.tight_layout()
     return _mpl_png(fig, plt, *size)
 

@@ -32,6 +32,7 @@ from .errors import DepthPoseError
 from .results import (MODEL_PLY, RESULTS_JSON, RIG_JSON, WEIGHTS_NPZ, joints_from_json,
                       joints_to_json, read_mesh_ply, write_mesh_ply)
 from .rig import Rig
+from .world import FACING_FRONT, FACING_UP, facing_camera
 
 RIG_FORMAT = "depth-pose-rig"
 RIG_VERSION = 1
@@ -40,8 +41,7 @@ RIG_VERSION = 1
 AXES = {"x": (1.0, 0.0, 0.0), "y": (0.0, 1.0, 0.0), "z": (0.0, 0.0, 1.0)}
 
 #: Camera space (OpenCV: x right, y down, z forward), subject facing the camera.
-CAMERA_UP = np.array([0.0, -1.0, 0.0])
-CAMERA_FRONT = np.array([0.0, 0.0, -1.0])
+CAMERA_UP, CAMERA_FRONT = FACING_UP, FACING_FRONT
 
 #: Heights (m) a standing person may have; a mesh outside is taken to be in other units.
 PERSON_HEIGHT_M = (0.5, 2.5)
@@ -70,21 +70,6 @@ def axis_name(vector: np.ndarray) -> str:
     v = np.asarray(vector, dtype=np.float64)
     k = int(np.argmax(np.abs(v)))
     return ("-" if v[k] < 0 else "+") + "xyz"[k]
-
-
-def _frame_rotation(up: np.ndarray, front: np.ndarray) -> np.ndarray:
-    """(3, 3) rotation taking the subject's axes (up, front; left = up x front) to
-    camera space facing the camera (up -y, front -z, left +x)."""
-    up = np.asarray(up, dtype=np.float64)
-    up = up / np.linalg.norm(up)
-    front = np.asarray(front, dtype=np.float64)
-    front = front - up * (front @ up)
-    if np.linalg.norm(front) < 1e-6:
-        raise DepthPoseError("--up and --front are parallel; give two different axes")
-    front = front / np.linalg.norm(front)
-    source = np.stack((np.cross(up, front), up, front), axis=1)        # columns: left, up, front
-    target = np.stack((np.cross(CAMERA_UP, CAMERA_FRONT), CAMERA_UP, CAMERA_FRONT), axis=1)
-    return target @ source.T
 
 
 # ---- the rig folder on disk ----------------------------------------------------------
@@ -245,7 +230,7 @@ def canonical_rig(rig: Rig, up: np.ndarray, front: np.ndarray,
     """The rig turned into camera space facing the camera (up -y, front -z), its body
     centre ``distance`` m ahead of the origin, as the fit's starts expect. Returns the
     turned rig and the (4, 4) transform from the rig's frame to it."""
-    R = _frame_rotation(up, front)
+    R = facing_camera(up, front)
     v = rig.rest_vertices @ R.T
     centre = 0.5 * (v.min(axis=0) + v.max(axis=0))
     t = np.array([0.0, 0.0, distance]) - centre
@@ -363,7 +348,7 @@ def rig_from_mesh(body: BodyMesh, up: np.ndarray, front: np.ndarray, weights: st
     from .rig import compute_weights
 
     axes = {"up": CAMERA_UP, "front": CAMERA_FRONT}
-    R = _frame_rotation(up, front)
+    R = facing_camera(up, front)
     v = body.vertices @ R.T                       # facing the camera, head up (-y)
     notes = list(body.notes)
     try:

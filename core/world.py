@@ -44,17 +44,35 @@ def apply(transform: np.ndarray, points: np.ndarray) -> np.ndarray:
     return np.asarray(points) @ transform[:3, :3].T + transform[:3, 3]
 
 
+#: Camera space (OpenCV) of a subject facing the camera: head up (-y), facing -z.
+FACING_UP = np.array([0.0, -1.0, 0.0])
+FACING_FRONT = np.array([0.0, 0.0, -1.0])
+
+
+def facing_camera(up: np.ndarray, front: np.ndarray) -> np.ndarray:
+    """(3, 3) rotation taking a subject's axes in some frame (``up``, ``front``, (3,);
+    left = up x front) to camera space facing the camera (up -y, front -z, left +x).
+    front is made orthogonal to up; parallel axes raise DepthPoseError."""
+    from .errors import DepthPoseError
+
+    up = np.asarray(up, dtype=np.float64)
+    up = up / np.linalg.norm(up)
+    front = np.asarray(front, dtype=np.float64)
+    front = front - up * (front @ up)
+    if np.linalg.norm(front) < 1e-6:
+        raise DepthPoseError("--up and --front are parallel; give two different axes")
+    front = front / np.linalg.norm(front)
+    source = np.stack((np.cross(up, front), up, front), axis=1)        # columns: left, up, front
+    target = np.stack((np.cross(FACING_UP, FACING_FRONT), FACING_UP, FACING_FRONT), axis=1)
+    return target @ source.T
+
+
 def rig_to_world(up: np.ndarray, front: np.ndarray, vertices: np.ndarray) -> np.ndarray:
     """(4, 4) rigid transform placing a rig in the Blender world: the subject's ``up``
     (3,) becomes +Z, ``front`` (3,) (the way the subject faces) -Y, as a character in
     Blender's front view; the body's lowest point on z = 0, its centre over the origin.
     vertices (V, 3) m: the rig's body in its own frame."""
-    up = np.asarray(up, dtype=np.float64) / np.linalg.norm(up)
-    front = np.asarray(front, dtype=np.float64)
-    front = front - up * (front @ up)
-    front /= np.linalg.norm(front)
-    left = np.cross(up, front)             # the subject's left: +X seen from the front
-    rot = np.stack((left, -front, up))     # rows: world X, Y, Z in the rig's frame
+    rot = CAMERA_TO_BLENDER @ facing_camera(up, front)   # facing camera -> Blender axes
     p = np.asarray(vertices, dtype=np.float64) @ rot.T
     m = np.eye(4)
     m[:3, :3] = rot
