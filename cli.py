@@ -298,9 +298,9 @@ def _cmd_rig(args) -> int:
 
 def _add_synth_parser(sub) -> None:
     """The ``synth`` sub-command (synthetic captures with ground truth)."""
-    from .core.synth_motion import MOTIONS
-    from .core.synth_rooms import ROOMS
-    from .core.synth_scene import SENSORS
+    from .core.synth.motion import MOTIONS
+    from .core.synth.rooms import ROOMS
+    from .core.synth.scene import SENSORS
 
     synth = sub.add_parser("synth", help="write a synthetic capture with ground truth",
                            description="Write a synthetic depth capture folder OUT (Kinect v2, "

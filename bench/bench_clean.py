@@ -12,7 +12,7 @@ curtain strip at the image border, a door frame), clutter (a box touching the fe
 a shelf), two (a second person beside the subject; the tracker skeleton = the
 subject's true joints), tilted (camera pitched 30 deg down and rolled 12 deg, walls
 at 20 deg, held out: constants were not looked at on it). Sensors: v2 (Kinect v2
-time of flight, core.synth_scene.NoiseModel, 512x424) and v1 (crude Kinect v1:
+time of flight, core.synth.scene.NoiseModel, 512x424) and v1 (crude Kinect v1:
 1/8-pixel quantised disparity with spatially correlated noise, 640x480; held out as a
 sensor for the "tilted" room). dev_teen and dev_m_elder are held out of calibration.
 
@@ -31,7 +31,7 @@ from scipy import ndimage
 
 from depth_pose.core import clean as C
 from depth_pose.core.capture import Intrinsics, KINECT_V2
-from depth_pose.core.synth_scene import Camera, NoiseModel, Renderer, box_prop, room_props
+from depth_pose.core.synth.scene import Camera, NoiseModel, Renderer, box_prop, room_props
 
 BODIES = Path("/work/shared/bodies")
 HELD_OUT = ("dev_teen", "dev_m_elder")

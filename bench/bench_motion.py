@@ -1,6 +1,6 @@
 """Clean motion on depth videos: tracker, plain fit, old Gaussian --smooth, new filter.
 
-Each case is a synthetic depth video (core.synth_motion; 16-frame turntable + N pose
+Each case is a synthetic depth video (core.synth.motion; 16-frame turntable + N pose
 frames at 30 fps, generated body and room of the seed). The sequence is fitted once
 (fit_sequence, warm starts, smooth off); the filters then run on the fitted poses, as
 pipeline._smooth_sequence does, so every column is the same fit. Metrics against the

@@ -11,9 +11,10 @@ from pathlib import Path
 
 import numpy as np
 
-from depth_pose.core import synth, synth_body
-from depth_pose.core.synth_rooms import ROOMS
-from depth_pose.core.synth_scene import SENSORS
+from depth_pose.core import synth
+from depth_pose.core.synth import body as synth_body
+from depth_pose.core.synth.rooms import ROOMS
+from depth_pose.core.synth.scene import SENSORS
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -3,7 +3,7 @@
 Each preset is the depth image of one sensor mode as a capture's ``intrinsics.json``
 would hold it: size (px), focal lengths and principal point (px, OpenCV convention:
 (0, 0) is the centre of the top-left pixel), ``depth_scale`` (metres per stored unit),
-the sensor's working range (m) and frame rate. Keys match ``core.synth_scene.SENSORS``
+the sensor's working range (m) and frame rate. Keys match ``core.synth.scene.SENSORS``
 for the sensors both know (kinect_v2, kinect_v1, azure_nfov).
 
 A real unit differs from these nominal numbers (factory calibration: about 1-3 % in
@@ -39,7 +39,7 @@ AZURE_WFOV_BINNED = _azure(512, (0, 0), (512, 512), 0.25, 2.88)
 
 #: Kinect v1 at 640x480: fx = fy = 525, cx 319.5, cy 239.5 (OpenNI / ROS openni_camera
 #: nominal values; exact for the PCL five_people frame in tests/data). Range 0.5-5 m as
-#: core.synth_scene.KINECT_V1 (beyond 5 m the noise passes 5 cm).
+#: core.synth.scene.KINECT_V1 (beyond 5 m the noise passes 5 cm).
 KINECT_V1 = Intrinsics(width=640, height=480, fx=525.0, fy=525.0, cx=319.5, cy=239.5,
                        depth_scale=0.001, depth_min=0.5, depth_max=5.0, fps=30.0)
 

@@ -112,7 +112,7 @@ def small_rig():
     own weights, as a core Rig in camera space."""
     import scipy.sparse as sp
 
-    from depth_pose.core import synth_body as sb
+    from depth_pose.core.synth import body as sb
     from depth_pose.core.rig import Rig
 
     body = sb.make_body(sb.BodyParams(), voxel=0.015, target_vertices=3000)

@@ -27,7 +27,7 @@ def random_pose(rng, max_deg=60.0):
 
 def rest_joints_camera():
     """A standing subject facing the camera, 2.5 m away (OpenCV camera axes)."""
-    from depth_pose.core import synth_body
+    from depth_pose.core.synth import body as synth_body
 
     body = synth_body._layout(synth_body.BodyParams())["joints"]
     return body @ synth_body.BODY_TO_CAMERA.T + np.array([0.1, 0.9, 2.5])

@@ -267,7 +267,7 @@ def test_tracker_skeleton_keeps_a_split_body_whole_and_the_chair_out():
 
 # --- rooms, sensors and people: plausibility, noise, floor in any tilt -------------
 #
-# Scenes below are ray-cast (core.synth_scene.Renderer) with the two held-out library
+# Scenes below are ray-cast (core.synth.scene.Renderer) with the two held-out library
 # bodies of tests/data/bodies (never used to calibrate a constant), and a crude Kinect
 # v1 noise (quantised disparity) for the structured-light cases. Tolerances are from
 # what bench/bench_clean.py measures on the six calibration bodies.
@@ -277,7 +277,7 @@ from pathlib import Path
 from scipy import ndimage
 
 from depth_pose.core.capture import Intrinsics
-from depth_pose.core.synth_scene import Camera, NoiseModel, Renderer, room_props
+from depth_pose.core.synth.scene import Camera, NoiseModel, Renderer, room_props
 
 DATA = Path(__file__).parent / "data"
 V1 = Intrinsics(width=640, height=480, fx=525.0, fy=525.0, cx=319.5, cy=239.5,
@@ -470,7 +470,7 @@ def test_box_touching_the_feet_left_out_with_a_tracker():
     The tracker's bones keep the body and drop most of the box; the part of the box
     within a bone's reach (foot half-width + 10 cm tracker error) stays. Measured: 72%
     of the box dropped, 96% of the body kept."""
-    from depth_pose.core.synth_scene import box_prop
+    from depth_pose.core.synth.scene import box_prop
 
     cam = Camera(1.0, 6.0, 0.0)
     V, F, J = _body("dev_m_elder", 0, cam, 0.0, 2.7)

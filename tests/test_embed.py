@@ -5,7 +5,7 @@ embedding's calibration (tests/data/bodies: dev_teen, dev_m_elder), standard-pos
 and a proxy-reconstructed mesh of one, against their true joint centres. Bar (issue 10):
 mean <= 15 mm, max <= 40 mm.
 
-The project's synthetic bodies (core/synth_body.py) place their joints by their own
+The project's synthetic bodies (core/synth/body.py) place their joints by their own
 convention, not at the anatomical centres the embedding is calibrated to (ShoulderCenter
 0.020 H above the shoulder joints where the library's C7-level neck base is 0.050-0.061 H
 above them; the knee at 0.54 of hip -> ankle from the hip where the library's knees lie
@@ -203,7 +203,7 @@ def test_arms_against_the_body_fall_back_to_the_tracker():
     moved to the arm's cross-section centres (and the hips from the crotch, since the
     hands touch them) keep the bar. Measured: mean 7.8 mm, max 16.5 mm."""
     from depth_pose.core.errors import DepthPoseError
-    from depth_pose.core.synth_body import BODY_TO_CAMERA, BodyParams, make_body
+    from depth_pose.core.synth.body import BODY_TO_CAMERA, BodyParams, make_body
 
     b = make_body(BodyParams(1.75, 0.6, "male", 8.0))
     v, f = decimate(b.vertices, b.faces)

@@ -11,7 +11,7 @@ from scipy.spatial.transform import Rotation
 
 from depth_pose.core import correspond, fit, procrustes, skinning
 from depth_pose.core import skeleton as sk
-from depth_pose.core import synth_body as sb
+from depth_pose.core.synth import body as sb
 from depth_pose.core.capture import KINECT_V2
 from depth_pose.core.rig import Rig, vertex_normals
 

@@ -160,9 +160,9 @@ _NO_BPY_SCRIPT = """
     sys.modules["depth_pose"] = pkg
     spec.loader.exec_module(pkg)
     core = importlib.import_module("depth_pose.core")
-    names = sorted(m.name for m in pkgutil.iter_modules(core.__path__))
+    names = sorted(m.name for m in pkgutil.walk_packages(core.__path__, "depth_pose.core."))
     for name in names:
-        importlib.import_module("depth_pose.core." + name)
+        importlib.import_module(name)
     assert not any(sys.modules.get(b) for b in blocked)
     print("IMPORTED", ",".join(names))
 """
@@ -172,7 +172,8 @@ def test_core_imports_without_bpy():
     proc = _run_python(_NO_BPY_SCRIPT, ROOT, ",".join(sorted(BLENDER_MODULES)))
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
     imported = proc.stdout.split("IMPORTED ", 1)[1].split(",")
-    assert {"capture", "skeleton", "errors"} <= {n.strip() for n in imported}
+    assert {"capture", "skeleton", "errors", "synth.captures", "importers.sources"} \
+        <= {n.strip().removeprefix("depth_pose.core.") for n in imported}
 
 
 def _call_name(node: ast.Call) -> str:

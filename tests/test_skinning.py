@@ -19,8 +19,8 @@ from depth_pose.core import skeleton as sk
 from depth_pose.core import skinning
 from depth_pose.core.rig import Rig, compute_weights
 from depth_pose.core.synth import synthetic_body
-from depth_pose.core.synth_body import linear_blend_skin, make_body, skinning_weights
-from depth_pose.core.synth_poses import build_pose, to_camera_axes
+from depth_pose.core.synth.body import linear_blend_skin, make_body, skinning_weights
+from depth_pose.core.synth.poses import build_pose, to_camera_axes
 
 #: thin female and heavy male: the two ends of the generator's range
 BUILDS = {"thin_female": (2, 1.60, 0.05, "female"), "heavy_male": (3, 1.92, 0.95, "male")}

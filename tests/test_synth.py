@@ -18,9 +18,10 @@ from scipy import ndimage
 
 from depth_pose.core import capture as cp
 from depth_pose.core import skeleton as sk
-from depth_pose.core import synth, synth_scene
+from depth_pose.core import synth
+from depth_pose.core.synth import scene as synth_scene
 from depth_pose.core.errors import DepthPoseError
-from depth_pose.core.synth_scene import LABELS, SENSORS, NoiseModel, Renderer, box_distance
+from depth_pose.core.synth.scene import LABELS, SENSORS, NoiseModel, Renderer, box_distance
 
 
 def _o3d_scene(V, F):

@@ -133,7 +133,7 @@ def test_motion_metrics_on_known_cases():
 
 
 # ----------------------------------------------------------------------------------
-# A depth video (core.synth_motion) fitted with the true rig, plain and cleaned
+# A depth video (core.synth.motion) fitted with the true rig, plain and cleaned
 
 VIDEO_FRAMES = 24
 

@@ -22,8 +22,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from . import skeleton as sk
-from .synth_poses import PoseBuilder, _lr
+from .. import skeleton as sk
+from .poses import PoseBuilder, _lr
 
 J = sk.JOINT_INDEX
 #: Frame rate of the motions (Kinect v2 and Azure Kinect stream depth at 30 fps).

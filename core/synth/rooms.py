@@ -1,8 +1,8 @@
 """Room presets for synthetic captures (``synth --room NAME``).
 
 Each preset is deterministic for its random generator and returns the static props
-(synth_scene.Prop, camera space) of one capture, given the camera and where the
-subject turns. World frame as in synth_scene: +x right, +y down, +z forward
+(scene.Prop, camera space) of one capture, given the camera and where the
+subject turns. World frame as in scene: +x right, +y down, +z forward
 (horizontal), camera at the origin, floor y = camera height.
 
 Presets (the subject turns about a vertical axis at world (ax, az); ``r(h)`` is the
@@ -31,7 +31,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .synth_scene import LABELS, Camera, Prop, _box_mesh, _merge, box_prop, chair_prop
+from .scene import LABELS, Camera, Prop, _box_mesh, _merge, box_prop, chair_prop
 
 ROOMS = ("default", "corridor", "living", "clutter", "two_people", "random")
 #: Wall height (m): a typical ceiling (2.4-2.7 m).
@@ -256,7 +256,7 @@ def touching_bag(stage: Stage, theta, rng, gap):
 
 
 def near_chair(stage: Stage, theta, gap):
-    """A chair (synth_scene.chair_prop) facing the axis, its near face ``gap`` m from the sweep."""
+    """A chair (scene.chair_prop) facing the axis, its near face ``gap`` m from the sweep."""
     width = 0.44
     r = stage.r(0.95) + gap + width / 2
     c = np.asarray(stage.axis_xz) + r * _dir(theta)
@@ -290,9 +290,9 @@ def _side_wall(stage: Stage, side, rng):
 
 def second_person(stage: Stage, rng, seed):
     """Another synthetic person beside or behind the subject, clear of its sweep."""
-    from . import synth_body as sb
-    from .synth_poses import build_pose
-    from . import skeleton as sk
+    from . import body as sb
+    from .poses import build_pose
+    from .. import skeleton as sk
 
     cam = stage.camera
     params = sb.BodyParams.sample(np.random.default_rng([int(seed), 77]))

@@ -1,6 +1,6 @@
 """Poses for synthetic captures: the standard pose (the A-pose rest) and 10 harder ones.
 
-Poses are built in the body frame of :mod:`synth_body` (+x subject's left, +y up,
+Poses are built in the body frame of :mod:`body` (+x subject's left, +y up,
 +z forward) by aiming bones at directions, then jittered. Rotations are local,
 relative to rest, in body axes; :func:`to_camera_axes` conjugates them into camera
 axes as :class:`skeleton.Pose` expects.
@@ -10,7 +10,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from . import skeleton as sk
+from .. import skeleton as sk
 
 J = sk.JOINT_INDEX
 #: The varied poses, in the order frames cycle through them.

@@ -61,15 +61,15 @@ from pathlib import Path
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from . import skeleton as sk
-from .capture import KINECT_V2, Intrinsics, write_depth_png, write_intrinsics, write_skeleton
-from .errors import DepthPoseError
-from .results import read_mesh_ply, write_mesh_ply
-from .synth_body import BODY_TO_CAMERA, Body, BodyParams, linear_blend_skin, make_body
-from .synth_library import LibraryBody, load_library_body, segment_rotations
-from .synth_poses import POSE_NAMES, build_pose, sway_rotations, to_camera_axes
-from .synth_rooms import ROOMS, build_room, make_stage
-from .synth_scene import LABELS, SENSORS, Camera, Renderer, box_distance, box_prop, chair_prop, \
+from .. import skeleton as sk
+from ..capture import KINECT_V2, Intrinsics, write_depth_png, write_intrinsics, write_skeleton
+from ..errors import DepthPoseError
+from ..results import read_mesh_ply, write_mesh_ply
+from .body import BODY_TO_CAMERA, Body, BodyParams, linear_blend_skin, make_body
+from .library import LibraryBody, load_library_body, segment_rotations
+from .poses import POSE_NAMES, build_pose, sway_rotations, to_camera_axes
+from .rooms import ROOMS, build_room, make_stage
+from .scene import LABELS, SENSORS, Camera, Renderer, box_distance, box_prop, chair_prop, \
     room_props
 
 J = sk.JOINT_INDEX
@@ -566,7 +566,7 @@ def write_synthetic_capture(out, seed: int = 0, turntable_frames: int = 60, pose
     clearance = _POSE_CLEARANCE.get(room, 0.08)
     video = None
     if motion is not None:
-        from .synth_motion import make_motion
+        from .motion import make_motion
         video = make_motion(motion, sbody.joints, pose_frames, seed)
     for i in range(pose_frames):
         rng = _rng(seed, "pose", 0 if video is not None else i)   # a video: one place, yaw

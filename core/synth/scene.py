@@ -30,8 +30,8 @@ from typing import ClassVar
 
 import numpy as np
 
-from . import sensors as _presets
-from .capture import KINECT_V2, Intrinsics
+from .. import sensors as _presets
+from ..capture import KINECT_V2, Intrinsics
 
 #: Label values of the truth label images. "person" is a second person (not the subject).
 LABELS = {"none": 0, "body": 1, "floor": 2, "wall": 3, "box": 4, "chair": 5, "curtain": 6,

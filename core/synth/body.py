@@ -20,7 +20,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from . import skeleton as sk
+from .. import skeleton as sk
 
 J = sk.JOINT_INDEX
 #: Body frame -> OpenCV axes of a camera the subject faces: (x, y, z) -> (x, -y, -z).

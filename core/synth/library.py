@@ -4,7 +4,7 @@ A library file holds ``faces`` (F, 3) int32, ``vertices`` (P, V, 3) m, ``joints`
 (P, 18, 3) m in CAPTURE_FORMAT.md order, ``joint_names``, ``pose_names`` (pose 0
 ``standard``, the turntable A-pose); its frame is z up, floor z = 0, the subject faces
 -y, +x is the subject's left. :func:`load_library_body` turns it into the generator's
-body frame (synth_body: +x left, +y up, +z forward, feet on y = 0, centred on the
+body frame (body: +x left, +y up, +z forward, feet on y = 0, centred on the
 HipCenter's vertical) as a :class:`synth_body.Body` of pose 0 plus the other poses.
 
 What the library does not have, and how we make it:
@@ -29,9 +29,9 @@ from pathlib import Path
 
 import numpy as np
 
-from . import skeleton as sk
-from .errors import DepthPoseError
-from .synth_body import Body, BodyParams, skinning_weights
+from .. import skeleton as sk
+from ..errors import DepthPoseError
+from .body import Body, BodyParams, skinning_weights
 
 J = sk.JOINT_INDEX
 _KEYS = ("faces", "vertices", "joints", "joint_names", "pose_names")
