@@ -162,11 +162,11 @@ def _write_scene_blend(args, report) -> None:
         return
     if report.rig is None:
         return
-    from . import bpy_glue
+    from . import blend
 
     from .core import blendfile
 
-    path = bpy_glue.save_fit_scene(args.out / SCENE_BLEND, report, args.capture, args.out)
+    path = blend.scenefile.save_fit_scene(args.out / SCENE_BLEND, report, args.capture, args.out)
     try:  # a 5.0 file opens in 4.5+ only: say so (older Blenders: run the fit there)
         opens = "; " + blendfile.describe(blendfile.read_versions(path))
     except (ImportError, OSError, ValueError):
@@ -287,9 +287,9 @@ def _cmd_rig(args) -> int:
         except ImportError:
             print(f"{PROG}: {SCENE_BLEND} skipped: bpy is not importable in this Python", flush=True)
             return 0
-        from . import bpy_glue
+        from . import blend
 
-        scene = bpy_glue.save_rig_scene(args.out / SCENE_BLEND, rig,
+        scene = blend.scenefile.save_rig_scene(args.out / SCENE_BLEND, rig,
                                         world.rig_to_world(rig.up, rig.front, rig.rest_vertices),
                                         source=str(args.mesh.resolve()))
         print(f"{PROG}: wrote {scene} (armature and weight-painted body)", flush=True)

@@ -30,22 +30,22 @@ def poll_capture(cls, context) -> bool:
 
 
 def poll_rig(cls, context) -> bool:
-    from .. import bpy_glue
+    from .. import blend
 
-    if bpy_glue.find_rig(context.scene) is None:
+    if blend.rig.find_rig(context.scene) is None:
         cls.poll_message_set("Build the rig first (Rig panel)")
         return False
     return True
 
 
 def poll_keys(cls, context) -> bool:
-    from .. import bpy_glue
+    from .. import blend
 
-    rig = bpy_glue.find_rig(context.scene)
+    rig = blend.rig.find_rig(context.scene)
     if rig is None:
         cls.poll_message_set("Build the rig first (Rig panel)")
         return False
-    if bpy_glue.fit_state(rig.armature) is None:
+    if blend.keys.fit_state(rig.armature) is None:
         cls.poll_message_set("Fit the poses first (Fit panel)")
         return False
     return True

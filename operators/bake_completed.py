@@ -24,12 +24,12 @@ class DEPTHPOSE_OT_bake_completed(bpy.types.Operator):
         return _common.poll_rig(cls, context)
 
     def execute(self, context):
-        from .. import bpy_glue
+        from .. import blend
 
         scene = context.scene
-        objects = bpy_glue.find_rig(scene)
-        state = bpy_glue.fit_state(objects.armature)
-        first = bpy_glue.pose_first_frame(scene, objects.armature)
+        objects = blend.rig.find_rig(scene)
+        state = blend.keys.fit_state(objects.armature)
+        first = blend.keys.pose_first_frame(scene, objects.armature)
         if scene.depth_pose.bake_scope == 'ALL':
             frames = [state.first_frame + k for k in state.frames]
         else:
@@ -37,7 +37,7 @@ class DEPTHPOSE_OT_bake_completed(bpy.types.Operator):
         wm = context.window_manager
         wm.progress_begin(0, len(frames))
         try:
-            made = bpy_glue.bake_completed(context, objects, frames, first,
+            made = blend.keys.bake_completed(context, objects, frames, first,
                                            progress=wm.progress_update)
         finally:
             wm.progress_end()
@@ -46,7 +46,7 @@ class DEPTHPOSE_OT_bake_completed(bpy.types.Operator):
                                      "rest pose or in between keys there)")
         n = len(objects.body.data.vertices)
         self.report({'INFO'}, f"baked {len(made)} completed bod{'ies' if len(made) != 1 else 'y'}"
-                              f" ({n} vertices each) into '{bpy_glue.COMPLETED_COLLECTION}'")
+                              f" ({n} vertices each) into '{blend.keys.COMPLETED_COLLECTION}'")
         return {'FINISHED'}
 
 

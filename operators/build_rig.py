@@ -9,10 +9,10 @@ from .jobs import Call, JobOperator
 
 def _selected_body(context):
     """The active object if it is a mesh of the user's (not one of the add-on's), else None."""
-    from .. import bpy_glue
+    from .. import blend
 
     obj = context.active_object
-    if obj is None or obj.type != 'MESH' or obj.get(bpy_glue.ROLE):
+    if obj is None or obj.type != 'MESH' or obj.get(blend.ids.ROLE):
         return None
     return obj
 
@@ -34,32 +34,32 @@ class DEPTHPOSE_OT_build_rig(JobOperator, bpy.types.Operator):
 
     @classmethod
     def poll(cls, context):
-        from .. import bpy_glue
+        from .. import blend
 
         if not jobs.poll_idle(cls):
             return False
-        if bpy_glue.find_scan(context.scene) is None and _selected_body(context) is None:
+        if blend.scan.find_scan(context.scene) is None and _selected_body(context) is None:
             cls.poll_message_set("Reconstruct the body first (Body panel), or select a body "
                                  "mesh")
             return False
         return True
 
     def start(self, context):
-        from .. import bpy_glue, props
+        from .. import blend, prefs
         from ..core import stages
         from ..core.errors import DepthPoseError
         from . import session
 
-        props.ensure_defaults(context)
+        prefs.ensure_defaults(context)
         s = context.scene.depth_pose
-        scan = bpy_glue.find_scan(context.scene)
+        scan = blend.scan.find_scan(context.scene)
         self._from_mesh = None
         if self.selected_mesh or scan is None:
             obj = _selected_body(context)
             if obj is None:
                 raise DepthPoseError("Build Rig from Selected Mesh: select a body mesh object "
                                      "(not one the add-on made) first")
-            vertices, faces = bpy_glue.mesh_world_arrays(obj, context.evaluated_depsgraph_get())
+            vertices, faces = blend.mesh.evaluated_arrays(obj, context.evaluated_depsgraph_get())
             self._from_mesh = obj.name
             self._label = f"{obj.name}, {s.weights.replace('_', ' ')}, up to " \
                           f"{s.max_influences} bones per vertex"
@@ -68,14 +68,14 @@ class DEPTHPOSE_OT_build_rig(JobOperator, bpy.types.Operator):
                         dict(weights=s.weights, max_influences=s.max_influences))
         cache = session.get(context.scene)
         body = cache.body
-        if body is not None and cache.body_token == scan.get(bpy_glue.TOKEN) \
+        if body is not None and cache.body_token == scan.get(blend.ids.TOKEN) \
                 and len(body.vertices) == len(scan.data.vertices):
             vertices, faces = body.vertices, body.faces          # exact, as reconstructed
         else:
-            vertices, faces = bpy_glue.scan_arrays(scan)         # saved file, or edited scan
-        self._transform = bpy_glue.rig_transform(scan)
+            vertices, faces = blend.scan.scan_arrays(scan)         # saved file, or edited scan
+        self._transform = blend.rig.rig_transform(scan)
         self._scan = scan.name
-        capture = _common.capture_folder(context) or _common.folder(scan.get(bpy_glue.SOURCE, ""))
+        capture = _common.capture_folder(context) or _common.folder(scan.get(blend.ids.SOURCE, ""))
         if capture is not None and not capture.is_dir():
             capture = None
         self._label = f"{s.weights.replace('_', ' ')}, up to {s.max_influences} bones per vertex"
@@ -85,18 +85,18 @@ class DEPTHPOSE_OT_build_rig(JobOperator, bpy.types.Operator):
     def finish(self, context, built):
         import numpy as np
 
-        from .. import bpy_glue
+        from .. import blend
         from . import session
 
         if self._from_mesh is not None:               # (build, mesh frame -> rig frame)
             built, to_rig = built
             self._transform = np.linalg.inv(to_rig)   # the rig's frame -> the world
             self._scan = self._from_mesh
-        objects = bpy_glue.build_rig(context, built.rig, self._transform)
+        objects = blend.rig.build_rig(context, built.rig, self._transform)
         token = session.new_token()
-        objects.armature[bpy_glue.TOKEN] = token
+        objects.armature[blend.ids.TOKEN] = token
         cache = session.get(context.scene)
-        cache.rig, cache.rig_token, cache.fits = built.rig, token, None
+        cache.rig, cache.rig_token = built.rig, token
         scan = bpy.data.objects.get(self._scan)
         if scan is not None:
             scan.hide_set(True)

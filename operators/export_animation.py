@@ -61,7 +61,7 @@ class DEPTHPOSE_OT_export_animation(bpy.types.Operator):
         return True
 
     def execute(self, context):
-        from .. import bpy_glue
+        from .. import blend
 
         scene = context.scene
         s = scene.depth_pose
@@ -74,7 +74,7 @@ class DEPTHPOSE_OT_export_animation(bpy.types.Operator):
                                    "for the export file")
             return {'CANCELLED'}
         _ensure_exporter(module)
-        objects = bpy_glue.find_rig(scene)
+        objects = blend.rig.find_rig(scene)
         arm, body = objects.armature, objects.body
         if arm.mode != 'OBJECT' and context.view_layer.objects.active == arm:
             bpy.ops.object.mode_set(mode='OBJECT')

@@ -21,23 +21,23 @@ class DEPTHPOSE_OT_fit_poses(JobOperator, bpy.types.Operator):
                 and _common.poll_rig(cls, context))
 
     def start(self, context):
-        from .. import bpy_glue, props
+        from .. import blend, prefs
         from ..core import stages
         from ..core.errors import DepthPoseError
         from ..core.fit import FitSettings
         from ..core.pipeline import PipelineSettings
         from . import session
 
-        props.ensure_defaults(context)
+        prefs.ensure_defaults(context)
         scene = context.scene
         s = scene.depth_pose
-        objects = bpy_glue.find_rig(scene)
+        objects = blend.rig.find_rig(scene)
         arm = objects.armature
         cache = session.get(scene)
         fallback = cache.rig.weights if cache.rig is not None \
-            and cache.rig_token == arm.get(bpy_glue.TOKEN) else None
-        rig = bpy_glue.rig_from_objects(objects, fallback_weights=fallback)  # painted weights
-        first = bpy_glue.pose_first_frame(scene, arm)
+            and cache.rig_token == arm.get(blend.ids.TOKEN) else None
+        rig = blend.rig.rig_from_objects(objects, fallback_weights=fallback)  # painted weights
+        first = blend.keys.pose_first_frame(scene, arm)
         frames = None
         if s.fit_scope == 'CURRENT':
             k = scene.frame_current - first
@@ -46,7 +46,7 @@ class DEPTHPOSE_OT_fit_poses(JobOperator, bpy.types.Operator):
                                      f"(scene frame {first}); go to a pose frame")
             frames = [k]
         out_dir = _common.folder(s.output_dir)
-        state = bpy_glue.fit_state(arm)
+        state = blend.keys.fit_state(arm)
         ours = state is not None and out_dir is not None and state.results == str(out_dir)
         self._arm, self._first, self._all = arm.name, first, frames is None
         self._out = "" if out_dir is None else str(out_dir)
@@ -57,8 +57,7 @@ class DEPTHPOSE_OT_fit_poses(JobOperator, bpy.types.Operator):
                          overwrite=s.replace_results or ours))
 
     def finish(self, context, run):
-        from .. import bpy_glue
-        from . import session
+        from .. import blend
 
         scene = context.scene
         arm = bpy.data.objects.get(self._arm)
@@ -71,9 +70,8 @@ class DEPTHPOSE_OT_fit_poses(JobOperator, bpy.types.Operator):
             self.report({'ERROR'}, f"none of the {len(run.frames)} pose frames could be fitted"
                                    + (f"; see {run.out_dir}/results.json" if run.out_dir else ""))
             return {'CANCELLED'}
-        state = bpy_glue.key_fits(scene, arm, fitted, self._first, replace_all=self._all,
+        state = blend.keys.key_fits(scene, arm, fitted, self._first, replace_all=self._all,
                                   results=self._out)
-        session.get(scene).fits = run
         if len(fitted) == 1 and not self._all:
             scene.frame_set(self._first + next(iter(fitted)))
         failed = f", {run.failed} failed" if run.failed else ""

@@ -1,11 +1,17 @@
 """Import a capture folder as point clouds, one object per frame; or any recording
 (Azure Kinect/Femto .mkv, RealSense .bag, TUM, PLY/PCD or PNG folder), converted first
 into a capture folder by the same converter as ``python -m depth_pose import``."""
+from __future__ import annotations
+
+from dataclasses import dataclass
 from pathlib import Path
 
 import bpy
+import numpy as np
 
-from . import _common
+from . import _common, jobs
+from .jobs import Call, JobOperator
+
 
 def _sensor_items():
     from ..core.sensors import SENSORS
@@ -42,7 +48,54 @@ def _is_capture(folder: Path) -> bool:
         or (folder / "poses").is_dir() and any((folder / "poses").glob("depth_*.png"))
 
 
-class DEPTHPOSE_OT_import_capture(bpy.types.Operator):
+@dataclass(frozen=True)
+class Clouds:
+    """What Import Capture read (no Blender data): the capture folder (converted from a
+    recording when ``converted`` frames > 0), per sequence a list of (frame index,
+    (N, 3) camera-space points m), and the camera-to-world transform (4, 4)."""
+
+    folder: Path
+    converted: int
+    turntable: list
+    poses: list
+    transform: np.ndarray
+
+
+def read_clouds(folder: Path, stride: int, transform=None, progress=None) -> Clouds:
+    """Worker side of Import Capture: convert a recording if ``folder`` is one, read every
+    frame's points on the ``stride`` grid, and (``transform`` None) place them by the
+    capture's own floor. progress(fraction, message) -> True cancels."""
+    from .. import blend
+    from ..core import stages
+    from ..core.capture import open_capture
+    from ..core.errors import DepthPoseError
+    from .jobs import cancelled_types
+
+    converted = 0
+    if folder.is_file() or folder.is_dir() and not _is_capture(folder):
+        if progress is not None:
+            progress(0.0, f"converting the recording {folder.name}")
+        folder, conv = convert_source(folder, overwrite=True)  # our own output only
+        converted = sum(conv.frames.values())
+    capture = open_capture(folder, require_turntable=False, require_poses=False)
+    frames = [("turntable", f) for f in capture.turntable] + [("poses", f) for f in capture.poses]
+    if not frames:
+        raise DepthPoseError(f"{folder}: no depth frames in turntable/ or poses/; "
+                             "pick the folder that holds them")
+    clouds = {"turntable": [], "poses": []}
+    for i, (sequence, frame) in enumerate(frames):
+        if progress is not None and progress(i / len(frames), f"reading frame {i + 1} of "
+                                                              f"{len(frames)}"):
+            raise cancelled_types()[0](f"import cancelled after {i} of {len(frames)} frames")
+        clouds[sequence].append((frame.index,
+                                 blend.clouds.frame_points_camera(capture, frame, stride)))
+    if transform is None:   # the scene has no rig or scan yet: the capture's own floor
+        transform = stages.floor_transform(stages.capture_floor(capture))
+    return Clouds(folder=folder, converted=converted, turntable=clouds["turntable"],
+                  poses=clouds["poses"], transform=np.asarray(transform, np.float64))
+
+
+class DEPTHPOSE_OT_import_capture(JobOperator, bpy.types.Operator):
     """Load the capture folder's depth frames as point clouds (pose frames on the timeline)"""
 
     bl_idname = "depth_pose.import_capture"
@@ -51,68 +104,35 @@ class DEPTHPOSE_OT_import_capture(bpy.types.Operator):
 
     @classmethod
     def poll(cls, context):
-        settings = _common.settings(context)
-        if settings is None or not settings.capture_dir.strip():
-            cls.poll_message_set("Set the capture folder first")
-            return False
-        return True
+        return jobs.poll_idle(cls) and _common.poll_capture(cls, context)
 
-    def execute(self, context):
-        from .. import bpy_glue
-        from ..core.capture import open_capture
-        from ..core.errors import DepthPoseError
+    def start(self, context):
+        from .. import blend
+
+        settings = context.scene.depth_pose
+        folder = Path(bpy.path.abspath(settings.capture_dir))
+        # one camera-to-world transform for clouds, scan and rig: the rig's or the
+        # scan's where the scene has them, else (in the worker) the capture's floor
+        return Call(read_clouds, (folder, settings.import_stride),
+                    dict(transform=blend.clouds.capture_transform(context.scene)))
+
+    def finish(self, context, clouds):
+        from .. import blend
 
         scene = context.scene
-        settings = scene.depth_pose
-        folder = Path(bpy.path.abspath(settings.capture_dir))
-        wm = context.window_manager
-        try:
-            if folder.is_file() or folder.is_dir() and not _is_capture(folder):
-                folder, conv = convert_source(folder, overwrite=True)  # our own output only
-                settings.capture_dir = str(folder)
-                self.report({'INFO'}, f"converted the recording into the capture {folder} "
-                                      f"({sum(conv.frames.values())} frames)")
-            capture = open_capture(folder, require_turntable=False, require_poses=False)
-            frames = [("turntable", f) for f in capture.turntable] + \
-                     [("poses", f) for f in capture.poses]
-            if not frames:
-                raise DepthPoseError(f"{folder}: no depth frames in turntable/ or poses/; "
-                                     "pick the folder that holds them")
-            clouds = {"turntable": [], "poses": []}
-            wm.progress_begin(0, len(frames))
-            try:
-                for i, (sequence, frame) in enumerate(frames):
-                    points = bpy_glue.frame_points_camera(capture, frame, settings.import_stride)
-                    clouds[sequence].append((frame.index, points))
-                    wm.progress_update(i + 1)
-            finally:
-                wm.progress_end()
-            # one camera-to-world transform for clouds, scan and rig: the rig's or the
-            # scan's where the scene has them, else the capture's own floor
-            transform = bpy_glue.capture_transform(scene)
-            if transform is None:
-                from ..core import stages
-
-                transform = stages.floor_transform(stages.capture_floor(capture))
-        except DepthPoseError as exc:
-            self.report({'ERROR'}, str(exc))
-            return {'CANCELLED'}
-        except ImportError as exc:
-            if not exc.name or exc.name.split(".")[0] in __name__.split("."):
-                raise  # our own module: a bug, keep the traceback
-            self.report({'ERROR'}, f"Python package '{exc.name}' is missing from this Blender; "
-                                   "install a Depth Pose build that bundles its wheels")
-            return {'CANCELLED'}
-
+        if clouds.converted:
+            scene.depth_pose.capture_dir = str(clouds.folder)
+            self.report({'INFO'}, f"converted the recording into the capture {clouds.folder} "
+                                  f"({clouds.converted} frames)")
         first = scene.frame_start
-        bpy_glue.build_capture_collection(scene, str(folder), clouds["turntable"],
-                                          clouds["poses"], first, transform)
-        if clouds["poses"]:
-            scene.frame_end = first + len(clouds["poses"]) - 1
+        blend.clouds.build_capture_collection(scene, str(clouds.folder), clouds.turntable,
+                                              clouds.poses, first, clouds.transform)
+        if clouds.poses:
+            scene.frame_end = first + len(clouds.poses) - 1
             scene.frame_set(first)
-        n_points = sum(len(p) for seq in clouds.values() for _, p in seq)
-        self.report({'INFO'}, f"imported {len(clouds['turntable'])} turntable and "
-                              f"{len(clouds['poses'])} pose frames ({n_points} points)")
+        n_points = sum(len(p) for seq in (clouds.turntable, clouds.poses) for _, p in seq)
+        self.report({'INFO'}, f"imported {len(clouds.turntable)} turntable and "
+                              f"{len(clouds.poses)} pose frames ({n_points} points)")
         return {'FINISHED'}
 
 

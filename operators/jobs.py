@@ -55,12 +55,28 @@ def poll_idle(cls) -> bool:
     return True
 
 
+def cancelled_types() -> tuple:
+    """The core's cancel exception types (a user's Esc, not an error).
+
+    ``core.errors.Cancelled`` where the core has the one type; until then the stages'
+    own (pipeline's, reconstruct's), all DepthPoseError subclasses.
+    """
+    from ..core import errors
+
+    one = getattr(errors, "Cancelled", None)
+    if one is not None:
+        return (one,)
+    from ..core import pipeline, reconstruct
+
+    return tuple({pipeline.Cancelled, reconstruct.Cancelled})
+
+
 def report_failure(op, exc: BaseException) -> bool:
     """Report an error a user can fix (or a cancel) on ``op``; False for a bug."""
     from ..core.errors import DepthPoseError
 
     if isinstance(exc, DepthPoseError):
-        if type(exc).__name__ == "Cancelled":
+        if isinstance(exc, cancelled_types()):
             op.report({'WARNING'}, f"{op.bl_label}: {exc}")
         else:
             op.report({'ERROR'}, str(exc))

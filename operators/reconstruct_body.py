@@ -19,11 +19,11 @@ class DEPTHPOSE_OT_reconstruct_body(JobOperator, bpy.types.Operator):
         return jobs.poll_idle(cls) and _common.poll_capture(cls, context)
 
     def start(self, context):
-        from .. import props
+        from .. import prefs
         from ..core import stages
         from ..core.reconstruct import ReconstructSettings
 
-        props.ensure_defaults(context)
+        prefs.ensure_defaults(context)
         s = context.scene.depth_pose
         settings = ReconstructSettings(
             max_frames=s.reconstruct_max_frames or None,
@@ -33,13 +33,13 @@ class DEPTHPOSE_OT_reconstruct_body(JobOperator, bpy.types.Operator):
         return Call(stages.reconstruct, (_common.capture_folder(context), settings))
 
     def finish(self, context, body):
-        from .. import bpy_glue
+        from .. import blend
         from ..core import stages
         from . import session
 
         token = session.new_token()
         rep = body.report
-        bpy_glue.build_scan(context, body.vertices, body.faces, stages.floor_transform(body.floor),
+        blend.scan.build_scan(context, body.vertices, body.faces, stages.floor_transform(body.floor),
                             floor=body.floor, watertight=rep.watertight,
                             frames_used=rep.frames_used, source=self._source, token=token)
         cache = session.get(context.scene)

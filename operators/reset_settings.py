@@ -22,12 +22,12 @@ class DEPTHPOSE_OT_reset_settings(bpy.types.Operator):
         return getattr(context.scene, "depth_pose", None) is not None
 
     def execute(self, context):
-        from .. import prefs, props
+        from .. import prefs
 
         settings = context.scene.depth_pose
-        props.apply_defaults(settings, prefs.get(context))
+        prefs.apply_defaults(settings, prefs.get(context))
         settings.defaults_loaded = True
-        self.report({'INFO'}, f"{len(props.DEFAULTS)} settings set to the preferences' defaults")
+        self.report({'INFO'}, f"{len(prefs.DEFAULTS)} settings set to the preferences' defaults")
         return {'FINISHED'}
 
 

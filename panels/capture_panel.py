@@ -10,7 +10,7 @@ class DEPTHPOSE_PT_capture(DepthPoseStagePanel, bpy.types.Panel):
     bl_label = "Capture"
 
     def draw(self, context):
-        from .. import bpy_glue
+        from .. import blend
 
         layout = self.layout
         settings = context.scene.depth_pose
@@ -18,7 +18,7 @@ class DEPTHPOSE_PT_capture(DepthPoseStagePanel, bpy.types.Panel):
         layout.prop(settings, "import_stride")
         layout.operator("depth_pose.import_capture", icon='IMPORT')
         layout.operator("depth_pose.inspect_capture", icon='VIEWZOOM')
-        state = bpy_glue.capture_state(context.scene)
+        state = blend.clouds.capture_state(context.scene)
         if state is None:
             layout.label(text="No capture imported")
             return
@@ -30,7 +30,7 @@ class DEPTHPOSE_PT_capture(DepthPoseStagePanel, bpy.types.Panel):
         folder = os.path.normpath(bpy.path.abspath(settings.capture_dir))
         if state.source and folder != os.path.normpath(state.source):
             col.label(text="Imported from another folder", icon='ERROR')
-        if state.turntable and bpy_glue.find_scan(context.scene) is None:
+        if state.turntable and blend.scan.find_scan(context.scene) is None:
             next_stage(layout, "depth_pose.reconstruct_body", "Reconstruct Body")
 
 

@@ -131,15 +131,15 @@ def transform():
 
 
 @pytest.fixture
-def glue(addon):
-    """The enabled extension's bpy_glue module."""
-    return importlib.import_module(addon.__name__ + ".bpy_glue")
+def blend(addon):
+    """The enabled extension's Blender-side package (``blend.rig``, ``blend.keys``, ...)."""
+    return importlib.import_module(addon.__name__ + ".blend")
 
 
 @pytest.fixture
-def built(bpy, scene, glue, small_rig, transform):
-    """``small_rig`` built in a fresh scene: bpy_glue.RigObjects(armature, body)."""
-    return glue.build_rig(bpy.context, small_rig, transform)
+def built(bpy, scene, blend, small_rig, transform):
+    """``small_rig`` built in a fresh scene: blend.rig.RigObjects(armature, body)."""
+    return blend.rig.build_rig(bpy.context, small_rig, transform)
 
 
 def _random_pose(rng, max_deg=50.0):

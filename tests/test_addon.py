@@ -35,10 +35,10 @@ def capture_dir(tmp_path_factory):
     return root
 
 
-def _frame_objects(glue, scene, sequence):
-    root = glue.find_capture_collection(scene)
-    objs = [o for o in root.all_objects if o.get(glue.SEQUENCE) == sequence]
-    return sorted(objs, key=lambda o: o[glue.INDEX])
+def _frame_objects(blend, scene, sequence):
+    root = blend.clouds.find_capture_collection(scene)
+    objs = [o for o in root.all_objects if o.get(blend.ids.SEQUENCE) == sequence]
+    return sorted(objs, key=lambda o: o[blend.ids.INDEX])
 
 
 def _import(bpy, scene, folder, stride=4):
@@ -90,19 +90,19 @@ def test_poll_fails_without_folder(bpy, scene):
 
 
 def test_import_capture_points(bpy, scene, addon, capture_dir):
-    glue = importlib.import_module(addon.__name__ + ".bpy_glue")
+    blend = importlib.import_module(addon.__name__ + ".blend")
     stride = 4
     assert _import(bpy, scene, capture_dir, stride) == {'FINISHED'}
-    root = glue.find_capture_collection(scene)
+    root = blend.clouds.find_capture_collection(scene)
     assert root is not None and root.name == "Depth Pose Capture"
     assert root.name in scene.collection.children
-    state = glue.capture_state(scene)
+    state = blend.clouds.capture_state(scene)
     assert (state.turntable, state.poses) == (N_TURNTABLE, N_POSES)
 
     opened = cap.open_capture(capture_dir)
     for sequence, frames in (("turntable", opened.turntable), ("poses", opened.poses)):
-        objs = _frame_objects(glue, scene, sequence)
-        assert [o[glue.INDEX] for o in objs] == [f.index for f in frames]
+        objs = _frame_objects(blend, scene, sequence)
+        assert [o[blend.ids.INDEX] for o in objs] == [f.index for f in frames]
         for obj, frame in zip(objs, frames):
             depth = opened.depth(frame)
             on_grid = np.zeros_like(depth, dtype=bool)
@@ -124,18 +124,18 @@ def test_import_capture_points(bpy, scene, addon, capture_dir):
 
 
 def test_pose_frames_visible_only_on_their_frame(bpy, scene, addon, capture_dir):
-    glue = importlib.import_module(addon.__name__ + ".bpy_glue")
+    blend = importlib.import_module(addon.__name__ + ".blend")
     scene.frame_start = 5
     _import(bpy, scene, capture_dir)
     assert scene.frame_end == 5 + N_POSES - 1
-    poses = _frame_objects(glue, scene, "poses")
+    poses = _frame_objects(blend, scene, "poses")
     for f in range(3, 5 + N_POSES + 2):
         scene.frame_set(f)
-        shown = [o[glue.INDEX] for o in poses if not o.hide_viewport]
-        rendered = [o[glue.INDEX] for o in poses if not o.hide_render]
+        shown = [o[blend.ids.INDEX] for o in poses if not o.hide_viewport]
+        rendered = [o[blend.ids.INDEX] for o in poses if not o.hide_render]
         assert shown == rendered == ([f - 5] if 0 <= f - 5 < N_POSES else []), f
-    turntable_coll = next(c for c in glue.find_capture_collection(scene).children
-                          if c.get(glue.ROLE) == "turntable")
+    turntable_coll = next(c for c in blend.clouds.find_capture_collection(scene).children
+                          if c.get(blend.ids.ROLE) == "turntable")
     assert turntable_coll.hide_render
 
     def layer(lc):
@@ -146,29 +146,29 @@ def test_pose_frames_visible_only_on_their_frame(bpy, scene, addon, capture_dir)
 
 
 def test_reimport_replaces_only_its_own(bpy, scene, addon, capture_dir):
-    glue = importlib.import_module(addon.__name__ + ".bpy_glue")
+    blend = importlib.import_module(addon.__name__ + ".blend")
     user_obj = bpy.data.objects.new("User Empty", None)
     scene.collection.objects.link(user_obj)
     bystander = bpy.data.collections.new("Depth Pose Capture")  # same name, not ours
     scene.collection.children.link(bystander)
     _import(bpy, scene, capture_dir)
-    root = glue.find_capture_collection(scene)
+    root = blend.clouds.find_capture_collection(scene)
     stray = bpy.data.objects.new("User Put This Here", None)  # user's object inside ours
     root.objects.link(stray)
     n_objects, n_meshes = len(bpy.data.objects), len(bpy.data.meshes)
 
     assert _import(bpy, scene, capture_dir, stride=8) == {'FINISHED'}
-    ours = [c for c in scene.collection.children_recursive if c.get(glue.ROLE) == "capture"]
+    ours = [c for c in scene.collection.children_recursive if c.get(blend.ids.ROLE) == "capture"]
     assert len(ours) == 1
     assert len(bpy.data.objects) == n_objects and len(bpy.data.meshes) == n_meshes
     assert len(bpy.data.node_groups) == 1
-    frames = [o for o in bpy.data.objects if o.get(glue.ROLE) == "frame"]
+    frames = [o for o in bpy.data.objects if o.get(blend.ids.ROLE) == "frame"]
     assert len(frames) == N_TURNTABLE + N_POSES
     assert all(o.animation_data is None or o.animation_data.action.users == 1 for o in frames)
     assert len(bpy.data.actions) == N_POSES
     assert user_obj.name in scene.collection.objects
     assert stray.name in scene.collection.objects  # rescued, not deleted
-    assert bystander.name in scene.collection.children and not bystander.get(glue.ROLE)
+    assert bystander.name in scene.collection.children and not bystander.get(blend.ids.ROLE)
 
 
 def test_missing_folder_reports_error(bpy, scene, tmp_path):
@@ -198,9 +198,9 @@ def test_empty_capture_folder_reports_error(bpy, scene, tmp_path):
 
 def test_clouds_display_as_points(bpy, scene, addon, capture_dir):
     """The display modifier turns the vertex-only mesh into points Blender can draw."""
-    glue = importlib.import_module(addon.__name__ + ".bpy_glue")
+    blend = importlib.import_module(addon.__name__ + ".blend")
     _import(bpy, scene, capture_dir)
-    obj = _frame_objects(glue, scene, "poses")[0]
+    obj = _frame_objects(blend, scene, "poses")[0]
     scene.frame_set(scene.frame_start)
     evaluated = obj.evaluated_get(bpy.context.evaluated_depsgraph_get())
     if not hasattr(evaluated, "evaluated_geometry"):  # new in 4.5 (absent in 4.2 and 4.4.0)

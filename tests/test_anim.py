@@ -14,11 +14,6 @@ from depth_pose.core import world
 N_FRAMES = 7
 
 
-@pytest.fixture
-def anim(addon):
-    return importlib.import_module(addon.__name__ + ".anim")
-
-
 @pytest.fixture(scope="module")
 def poses(random_pose):
     rng = np.random.default_rng(5)
@@ -32,13 +27,13 @@ def _assert_poses_equal(got, expect, atol=1e-6):
         np.testing.assert_allclose(g.root_translation, e.root_translation, atol=atol)
 
 
-def test_write_pose_keys_reads_back_equal(bpy, built, anim, poses):
+def test_write_pose_keys_reads_back_equal(bpy, built, blend, poses):
     scene = bpy.context.scene
     arm = built.armature
-    action = anim.write_pose_keys(arm, poses, first_frame=3, scene=scene)
+    action = blend.keys.write_pose_keys(arm, poses, first_frame=3, scene=scene)
     assert arm.animation_data.action == action and action.get("depth_pose_role") == "pose_keys"
     assert (scene.frame_start, scene.frame_end) == (3, 3 + N_FRAMES - 1)
-    curves = list(anim.action_fcurves(arm))
+    curves = list(blend.actions.action_fcurves(arm))
     assert len(curves) == 18 * 4 + 3
     for fc in curves:
         assert len(fc.keyframe_points) == N_FRAMES
@@ -47,49 +42,49 @@ def test_write_pose_keys_reads_back_equal(bpy, built, anim, poses):
     root = sk.JOINT_NAMES[sk.ROOT]
     assert {fc.data_path for fc in curves if "location" in fc.data_path} == \
         {f'pose.bones["{root}"].location'}
-    frames, back = anim.read_pose_keys(arm)
+    frames, back = blend.keys.read_pose_keys(arm)
     np.testing.assert_array_equal(frames, np.arange(3, 3 + N_FRAMES))
     _assert_poses_equal(back, poses)
     # consecutive quaternion keys never flip sign (in-betweens take the short way)
-    q = np.stack([anim.read_keys(fc)[1] for fc in curves if "rotation" in fc.data_path])
+    q = np.stack([blend.actions.read_keys(fc)[1] for fc in curves if "rotation" in fc.data_path])
     q = q.reshape(18, 4, N_FRAMES)
     assert np.all(np.einsum("jif,jif->jf", q[..., 1:], q[..., :-1]) >= 0)
 
 
-def test_playback_gives_the_poses_and_the_skinned_mesh(bpy, built, anim, glue, poses,
+def test_playback_gives_the_poses_and_the_skinned_mesh(bpy, built, blend, poses,
                                                        small_rig, transform):
     scene = bpy.context.scene
-    anim.write_pose_keys(built.armature, poses, first_frame=1, scene=scene)
+    blend.keys.write_pose_keys(built.armature, poses, first_frame=1, scene=scene)
     for k in (0, 3, N_FRAMES - 1):
         scene.frame_set(1 + k)
-        _assert_poses_equal([glue.get_pose(built.armature)], [poses[k]], atol=2e-6)
-        got = glue.evaluated_vertices(built.body, bpy.context.evaluated_depsgraph_get())
+        _assert_poses_equal([blend.rig.get_pose(built.armature)], [poses[k]], atol=2e-6)
+        got = blend.mesh.evaluated_vertices(built.body, bpy.context.evaluated_depsgraph_get())
         expect = world.apply(transform, small_rig.posed_vertices(poses[k]))
         assert np.abs(got - expect).max() < 1e-4
 
 
-def test_rewriting_replaces_our_action(bpy, built, anim, poses):
+def test_rewriting_replaces_our_action(bpy, built, blend, poses):
     arm = built.armature
-    anim.write_pose_keys(arm, poses)
-    anim.write_pose_keys(arm, poses[:2])
+    blend.keys.write_pose_keys(arm, poses)
+    blend.keys.write_pose_keys(arm, poses[:2])
     assert len(bpy.data.actions) == 1
-    frames, back = anim.read_pose_keys(arm)
+    frames, back = blend.keys.read_pose_keys(arm)
     assert len(frames) == 2
     _assert_poses_equal(back, poses[:2])
     with pytest.raises(ValueError):
-        anim.write_pose_keys(arm, [])
+        blend.keys.write_pose_keys(arm, [])
 
 
-def test_rig_and_keys_survive_save_and_reopen(bpy, built, anim, glue, poses, tmp_path):
-    anim.write_pose_keys(built.armature, poses, scene=bpy.context.scene)
+def test_rig_and_keys_survive_save_and_reopen(bpy, built, blend, poses, tmp_path):
+    blend.keys.write_pose_keys(built.armature, poses, scene=bpy.context.scene)
     path = tmp_path / "rig.blend"
     bpy.ops.wm.save_as_mainfile(filepath=str(path))
     bpy.ops.wm.read_homefile(use_empty=True)
-    assert glue.find_rig(bpy.context.scene) is None
+    assert blend.rig.find_rig(bpy.context.scene) is None
     bpy.ops.wm.open_mainfile(filepath=str(path))
-    rig = glue.find_rig(bpy.context.scene)
+    rig = blend.rig.find_rig(bpy.context.scene)
     assert rig is not None
-    _, back = anim.read_pose_keys(rig.armature)
+    _, back = blend.keys.read_pose_keys(rig.armature)
     _assert_poses_equal(back, poses)
 
 

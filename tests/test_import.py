@@ -578,14 +578,14 @@ def test_640x480_tum_delivery_without_turntable_fits_with_the_rig(delivered, cap
 def test_blender_import_recording_converts_and_imports(bpy, scene, addon, tmp_path):
     import importlib
 
-    glue = importlib.import_module(addon.__name__ + ".bpy_glue")
+    blend = importlib.import_module(addon.__name__ + ".blend")
     shutil.copy(MKV, tmp_path / "rec.mkv")
     scene.depth_pose.import_stride = 4
     assert bpy.ops.depth_pose.import_recording(filepath=str(tmp_path / "rec.mkv")) == {'FINISHED'}
     out = tmp_path / "rec_capture"
     assert (out / "intrinsics.json").is_file() and (out / "poses" / "depth_0000.png").is_file()
     assert Path(bpy.path.abspath(scene.depth_pose.capture_dir)) == out
-    frames = [o for o in bpy.data.objects if o.get(glue.ROLE) == "frame"]
+    frames = [o for o in bpy.data.objects if o.get(blend.ids.ROLE) == "frame"]
     assert len(frames) == 1 and len(frames[0].data.vertices) > 1000
     # again: the capture exists, so the operator says so in one line instead of replacing it
     with pytest.raises(RuntimeError, match="rec_capture: already exists; pass --overwrite"):

@@ -32,16 +32,6 @@ def capture(tmp_path_factory):
     return cap
 
 
-@pytest.fixture
-def glue(addon):
-    return importlib.import_module(addon.__name__ + ".bpy_glue")
-
-
-@pytest.fixture
-def anim(addon):
-    return importlib.import_module(addon.__name__ + ".anim")
-
-
 def _infos(capsys):
     return [line for line in capsys.readouterr().out.splitlines() if line.startswith("Info:")]
 
@@ -50,7 +40,7 @@ def _infos(capsys):
 def staged(bpy, addon, capture, tmp_path_factory):
     """Run the stages through bpy.ops (the long ones with INVOKE_DEFAULT: in background
     mode they run synchronously); return (blend file, results folder, reports)."""
-    glue = importlib.import_module(addon.__name__ + ".bpy_glue")
+    blend = importlib.import_module(addon.__name__ + ".blend")
     base = tmp_path_factory.mktemp("ops")
     out = base / "results"
     bpy.ops.wm.read_homefile(use_empty=True)
@@ -63,7 +53,7 @@ def staged(bpy, addon, capture, tmp_path_factory):
     with contextlib.redirect_stdout(log):
         assert bpy.ops.depth_pose.import_capture() == {'FINISHED'}
         assert bpy.ops.depth_pose.reconstruct_body('INVOKE_DEFAULT') == {'FINISHED'}
-        scan = glue.find_scan(bpy.context.scene)
+        scan = blend.scan.find_scan(bpy.context.scene)
         scan_vertices = len(scan.data.vertices)
         assert bpy.ops.depth_pose.build_rig('INVOKE_DEFAULT') == {'FINISHED'}
         assert bpy.ops.depth_pose.fit_poses('INVOKE_DEFAULT') == {'FINISHED'}
@@ -79,8 +69,8 @@ def opened(bpy, staged):
     return bpy.context.scene
 
 
-def _core_rig(glue, scene):
-    return glue.rig_from_objects(glue.find_rig(scene))
+def _core_rig(blend, scene):
+    return blend.rig.rig_from_objects(blend.rig.find_rig(scene))
 
 
 # ---- poll ------------------------------------------------------------------------------------
@@ -116,38 +106,38 @@ def test_reports_and_progress_carry_numbers(staged):
     assert any("fitting frame 3 of 3" in line for line in log)
 
 
-def test_reconstruct_and_rig_leave_their_data_in_the_scene(bpy, opened, glue, staged):
-    scan = glue.find_scan(opened)
-    assert scan is not None and scan[glue.WATERTIGHT] is True and scan[glue.FRAMES_USED] >= 12
+def test_reconstruct_and_rig_leave_their_data_in_the_scene(bpy, opened, blend, staged):
+    scan = blend.scan.find_scan(opened)
+    assert scan is not None and scan[blend.scan.WATERTIGHT] is True and scan[blend.scan.FRAMES_USED] >= 12
     n = len(scan.data.vertices)
     assert n == staged["scan_vertices"] and 4000 < n < 8000
-    rig = glue.find_rig(opened)
+    rig = blend.rig.find_rig(opened)
     assert len(rig.armature.data.bones) == 18
     assert [g.name for g in rig.body.vertex_groups] == list(sk.JOINT_NAMES)
     assert len(rig.body.data.vertices) == len(scan.data.vertices)   # the rig's body is the scan
-    weights = glue.read_weights(rig.body)
+    weights = blend.rig.read_weights(rig.body)
     assert np.allclose(np.asarray(weights.sum(axis=1)).ravel(), 1.0, atol=1e-5)
     assert (np.diff(weights.indptr) <= 4).all() and (np.diff(weights.indptr) >= 1).all()
     # the rig's joints lie inside the scan's bounding box, feet on the floor (z = 0)
     heads = np.array([rig.armature.data.bones[n].head_local for n in sk.JOINT_NAMES])
-    co = glue.mesh_world_vertices(scan)
+    co = blend.mesh.world_vertices(scan)
     assert (heads >= co.min(0)).all() and (heads <= co.max(0)).all()
     assert abs(co[:, 2].min()) < 0.03 and 1.4 < co[:, 2].max() < 2.1
 
 
-def test_keyframes_equal_the_poses_in_results_json(bpy, opened, glue, anim, staged):
-    rig = glue.find_rig(opened)
-    state = glue.fit_state(rig.armature)
+def test_keyframes_equal_the_poses_in_results_json(bpy, opened, blend, staged):
+    rig = blend.rig.find_rig(opened)
+    state = blend.keys.fit_state(rig.armature)
     results = read_results(staged["out"])
     assert [f.frame for f in results.frames] == list(range(POSE_FRAMES))
     assert all(f.error is None for f in results.frames)
     assert state.frames == tuple(range(POSE_FRAMES)) and state.results == str(staged["out"])
-    frames, poses = anim.read_pose_keys(rig.armature)
+    frames, poses = blend.keys.read_pose_keys(rig.armature)
     assert list(frames) == [state.first_frame + k for k in range(POSE_FRAMES)]
     assert (opened.frame_start, opened.frame_end) == (frames[0], frames[-1])
-    for fc in anim.action_fcurves(rig.armature):
+    for fc in blend.actions.action_fcurves(rig.armature):
         assert len(fc.keyframe_points) == POSE_FRAMES                      # one key per frame
-    core_rig = _core_rig(glue, opened)
+    core_rig = _core_rig(blend, opened)
     for result, pose in zip(results.frames, poses):
         joints, _ = sk.forward_kinematics(core_rig.rest_joints, pose)
         assert np.abs(joints - result.joints).max() < 2e-5                # results.json: 1 um
@@ -156,12 +146,12 @@ def test_keyframes_equal_the_poses_in_results_json(bpy, opened, glue, anim, stag
     assert state.mean_rmse < 0.03
 
 
-def test_fit_current_frame_only_rekeys_that_frame(bpy, opened, glue, anim, staged, capsys,
+def test_fit_current_frame_only_rekeys_that_frame(bpy, opened, blend, staged, capsys,
                                                   tmp_path):
     import shutil
 
-    rig = glue.find_rig(opened)
-    _, before = anim.read_pose_keys(rig.armature)
+    rig = blend.rig.find_rig(opened)
+    _, before = blend.keys.read_pose_keys(rig.armature)
     out = tmp_path / "results"                    # a copy: other tests read the original
     shutil.copytree(staged["out"], out)
     results_before = read_results(out)
@@ -169,12 +159,12 @@ def test_fit_current_frame_only_rekeys_that_frame(bpy, opened, glue, anim, stage
     settings.output_dir = str(out)
     settings.fit_scope = 'CURRENT'
     settings.max_iterations = 3
-    opened.frame_set(glue.fit_state(rig.armature).first_frame + 1)
+    opened.frame_set(blend.keys.fit_state(rig.armature).first_frame + 1)
     capsys.readouterr()
     assert bpy.ops.depth_pose.fit_poses() == {'FINISHED'}
     info = _infos(capsys)[-1]
     assert "fitted 1 frame, mean RMSE" in info and "mm" in info and "3 keyed" in info
-    frames, after = anim.read_pose_keys(rig.armature)
+    frames, after = blend.keys.read_pose_keys(rig.armature)
     assert len(frames) == POSE_FRAMES
     for k in (0, 2):                                   # the other frames' keys are untouched
         np.testing.assert_allclose(after[k].rotations, before[k].rotations, atol=1e-6)
@@ -184,9 +174,9 @@ def test_fit_current_frame_only_rekeys_that_frame(bpy, opened, glue, anim, stage
     assert results.frames[1].seconds != results_before.frames[1].seconds
 
 
-def test_baked_bodies_match_completed_ply(bpy, opened, glue, staged, capsys):
-    rig = glue.find_rig(opened)
-    state = glue.fit_state(rig.armature)
+def test_baked_bodies_match_completed_ply(bpy, opened, blend, staged, capsys):
+    rig = blend.rig.find_rig(opened)
+    state = blend.keys.fit_state(rig.armature)
     opened.depth_pose.bake_scope = 'ALL'
     capsys.readouterr()
     assert bpy.ops.depth_pose.bake_completed() == {'FINISHED'}
@@ -194,10 +184,10 @@ def test_baked_bodies_match_completed_ply(bpy, opened, glue, staged, capsys):
     baked = sorted((o for o in opened.objects if o.get("depth_pose_role") == "completed_body"),
                    key=lambda o: o["depth_pose_index"])
     assert [o["depth_pose_index"] for o in baked] == list(state.frames)
-    inverse = np.linalg.inv(glue.rig_transform(rig.armature))
+    inverse = np.linalg.inv(blend.rig.rig_transform(rig.armature))
     for obj in baked:
         assert not obj.modifiers and obj.parent is None
-        got = world.apply(inverse, glue.mesh_world_vertices(obj))
+        got = world.apply(inverse, blend.mesh.world_vertices(obj))
         k = obj["depth_pose_index"]
         ply_v, _ = read_mesh_ply(staged["out"] / "completed" / f"frame_{k:04d}.ply")
         assert got.shape == ply_v.shape
@@ -211,15 +201,15 @@ def test_baked_bodies_match_completed_ply(bpy, opened, glue, staged, capsys):
     assert roles.count("completed_body") == POSE_FRAMES + 1
 
 
-def test_saved_file_reopens_with_rig_weights_animation_and_goes_on(bpy, opened, glue, anim):
-    rig = glue.find_rig(opened)
+def test_saved_file_reopens_with_rig_weights_animation_and_goes_on(bpy, opened, blend):
+    rig = blend.rig.find_rig(opened)
     assert rig is not None and rig.body.modifiers["Armature"].object == rig.armature
-    assert glue.read_weights(rig.body).nnz > len(rig.body.data.vertices)
-    frames, _ = anim.read_pose_keys(rig.armature)
+    assert blend.rig.read_weights(rig.body).nnz > len(rig.body.data.vertices)
+    frames, _ = blend.keys.read_pose_keys(rig.armature)
     assert len(frames) == POSE_FRAMES
     # the session cache is gone after loading: Build Rig reads the scan from the scene
     assert bpy.ops.depth_pose.build_rig() == {'FINISHED'}
-    assert glue.fit_state(glue.find_rig(opened).armature) is None         # a new rig, no keys
+    assert blend.keys.fit_state(blend.rig.find_rig(opened).armature) is None         # a new rig, no keys
 
 
 # ---- export -------------------------------------------------------------------------------------
@@ -231,9 +221,9 @@ def _posed_heads(bpy, arm, scene, frame):
     return {n: m[:3, :3] @ h + m[:3, 3] for n, h in heads.items()}
 
 
-def test_bvh_export_reimports_with_18_bones_and_the_same_joints(bpy, opened, glue, tmp_path,
+def test_bvh_export_reimports_with_18_bones_and_the_same_joints(bpy, opened, blend, tmp_path,
                                                                 capsys):
-    rig = glue.find_rig(opened)
+    rig = blend.rig.find_rig(opened)
     settings = opened.depth_pose
     settings.export_format = 'BVH'
     settings.export_path = str(tmp_path / "motion")              # the extension is added
@@ -269,7 +259,7 @@ def _import_bvh_and_compare(bpy, scene, arm, path, axes):
     bpy.data.objects.remove(imported)
 
 
-def test_fbx_export_writes_armature_body_and_animation(bpy, opened, glue, tmp_path):
+def test_fbx_export_writes_armature_body_and_animation(bpy, opened, blend, tmp_path):
     settings = opened.depth_pose
     settings.export_format = 'FBX'
     settings.export_path = str(tmp_path / "rig.fbx")
@@ -286,7 +276,7 @@ def test_fbx_export_writes_armature_body_and_animation(bpy, opened, glue, tmp_pa
 
 # ---- the headless fit ---------------------------------------------------------------------------
 
-def test_cli_fit_writes_scene_blend_that_reopens(bpy, addon, capture, tmp_path, glue, anim,
+def test_cli_fit_writes_scene_blend_that_reopens(bpy, addon, capture, tmp_path, blend,
                                                 capsys):
     cli = importlib.import_module(addon.__name__ + ".cli")
     out = tmp_path / "out"
@@ -299,15 +289,15 @@ def test_cli_fit_writes_scene_blend_that_reopens(bpy, addon, capture, tmp_path, 
     assert any(written in line for line in lines)
     bpy.ops.wm.open_mainfile(filepath=str(out / "scene.blend"))
     scene = bpy.context.scene
-    rig = glue.find_rig(scene)
+    rig = blend.rig.find_rig(scene)
     assert rig is not None and len(rig.armature.data.bones) == 18
-    assert len(glue.read_weights(rig.body).nonzero()[0]) > 0
-    frames, poses = anim.read_pose_keys(rig.armature)
+    assert len(blend.rig.read_weights(rig.body).nonzero()[0]) > 0
+    frames, poses = blend.keys.read_pose_keys(rig.armature)
     data = json.loads((out / "results.json").read_text())
     fitted = [f for f in data["frames"] if "error" not in f]
     assert list(frames) == [1 + f["frame"] for f in fitted]
     assert (scene.frame_start, scene.frame_end) == (int(frames[0]), int(frames[-1]))
-    core_rig = _core_rig(glue, scene)
+    core_rig = _core_rig(blend, scene)
     for entry, pose in zip(fitted, poses):
         joints, _ = sk.forward_kinematics(core_rig.rest_joints, pose)
         expect = np.array([entry["joints"][n] for n in sk.JOINT_NAMES])
@@ -397,8 +387,8 @@ def test_panels_draw_on_an_empty_scene(bpy, scene):
 # ---- settings defaults ---------------------------------------------------------------------------
 
 def test_settings_take_the_preferences_defaults(bpy, scene, addon):
-    props = importlib.import_module(addon.__name__ + ".props")
-    prefs = importlib.import_module(addon.__name__ + ".prefs").get(bpy.context)
+    props = importlib.import_module(addon.__name__ + ".prefs")    # the defaults' code
+    prefs = props.get(bpy.context)
     saved = {name: getattr(prefs, name) for name in props.DEFAULTS}
     try:
         prefs.solver, prefs.weights, prefs.max_iterations = 'paper', 'joint_contour', 30
@@ -575,7 +565,7 @@ def test_fit_without_bpy_says_scene_blend_was_skipped(addon, tmp_path, capsys, m
     assert not (tmp_path / "scene.blend").exists()
 
 
-def test_build_rig_from_a_selected_mesh_then_fit(bpy, scene, glue, library_capture,
+def test_build_rig_from_a_selected_mesh_then_fit(bpy, scene, blend, library_capture,
                                                  library_truth):
     """An artist's body mesh (here the capture's true body, a held-out library body,
     standing on z = 0 and facing -Y as in Blender's front view, with an object
@@ -598,25 +588,24 @@ def test_build_rig_from_a_selected_mesh_then_fit(bpy, scene, glue, library_captu
     before = np.array([v.co[:] for v in mesh.vertices])
     assert bpy.ops.depth_pose.build_rig(selected_mesh=True) == {'FINISHED'}
     assert np.array_equal(np.array([v.co[:] for v in mesh.vertices]), before)   # untouched
-    rig = glue.find_rig(scene)
+    rig = blend.rig.find_rig(scene)
     bones = rig.armature.data.bones
     assert len(bones) == sk.NUM_JOINTS
     head, hip = bones["Head"].head_local, bones["HipCenter"].head_local
     assert head.z > hip.z + 0.4                                   # upright in the world
     assert bones["ShoulderLeft"].head_local.x > bones["ShoulderRight"].head_local.x + 0.2
     # the rigged body lies where the artist's mesh is
-    body = glue.mesh_world_vertices(rig.body)
+    body = blend.mesh.world_vertices(rig.body)
     from scipy.spatial import cKDTree
-    d, _ = cKDTree(body).query(glue.mesh_world_vertices(obj))
+    d, _ = cKDTree(body).query(blend.mesh.world_vertices(obj))
     assert d.max() < 0.01
     # and the capture's poses fit with it
     scene.depth_pose.capture_dir = str(capture)
     assert bpy.ops.depth_pose.fit_poses() == {'FINISHED'}
-    state = glue.fit_state(rig.armature)
+    state = blend.keys.fit_state(rig.armature)
     assert state.frames == tuple(range(LIBRARY_POSES))
-    core_rig = _core_rig(glue, scene)
-    frames, poses = importlib.import_module(
-        glue.__name__.rsplit(".", 1)[0] + ".anim").read_pose_keys(rig.armature)
+    core_rig = _core_rig(blend, scene)
+    frames, poses = blend.keys.read_pose_keys(rig.armature)
     err = [1000 * np.linalg.norm(sk.forward_kinematics(core_rig.rest_joints, p)[0]
                                  - truth.pose_joints[k], axis=1).mean()
            for k, p in enumerate(poses)]
@@ -634,7 +623,7 @@ def _cloud_world(obj, depsgraph):
     return co @ m[:3, :3].T + m[:3, 3]
 
 
-def test_fitted_body_lies_on_its_depth_points(bpy, opened, glue):
+def test_fitted_body_lies_on_its_depth_points(bpy, opened, blend):
     """Issue 11's bug: the clouds were placed without the floor (0.9 m off the body).
     All clouds now share the rig's camera-to-world transform, also those imported
     before the rig; and on every pose frame (re-imported denser) a fifth or more of the
@@ -642,24 +631,24 @@ def test_fitted_body_lies_on_its_depth_points(bpy, opened, glue):
     body; measured 33-52% in camera space on such captures)."""
     from scipy.spatial import cKDTree
 
-    rig = glue.find_rig(opened)
-    transform = glue.rig_transform(rig.armature)
-    root = glue.find_capture_collection(opened)
-    frames = [o for o in root.all_objects if o.get(glue.ROLE) == "frame"]
+    rig = blend.rig.find_rig(opened)
+    transform = blend.rig.rig_transform(rig.armature)
+    root = blend.clouds.find_capture_collection(opened)
+    frames = [o for o in root.all_objects if o.get(blend.ids.ROLE) == "frame"]
     assert frames
     for obj in frames:       # imported before the scan and rig (hidden objects are not
         # evaluated, so their matrix_world is stale: their placement is matrix_basis)
         np.testing.assert_allclose(np.array(obj.matrix_basis), transform, atol=1e-6)
     opened.depth_pose.import_stride = 2
     assert bpy.ops.depth_pose.import_capture() == {'FINISHED'}
-    state = glue.fit_state(rig.armature)
-    root = glue.find_capture_collection(opened)
-    poses = {o[glue.INDEX]: o for o in root.all_objects if o.get(glue.SEQUENCE) == "poses"}
+    state = blend.keys.fit_state(rig.armature)
+    root = blend.clouds.find_capture_collection(opened)
+    poses = {o[blend.ids.INDEX]: o for o in root.all_objects if o.get(blend.ids.SEQUENCE) == "poses"}
     near = []
     for k in state.frames:
         opened.frame_set(state.first_frame + k)
         depsgraph = bpy.context.evaluated_depsgraph_get()
-        body = glue.evaluated_vertices(rig.body, depsgraph)
+        body = blend.mesh.evaluated_vertices(rig.body, depsgraph)
         d, _ = cKDTree(_cloud_world(poses[k], depsgraph)).query(body)
         near.append(np.mean(d < 0.02))
     print(f"\n  body vertices within 2 cm of the shown points: {np.round(near, 2)}")

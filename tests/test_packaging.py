@@ -73,7 +73,8 @@ def test_manifest_validates(blender_ext):
 def test_zip_contents(built_zip, blender_ext):
     names = set(zipfile.ZipFile(built_zip).namelist())
     for required in ("blender_manifest.toml", "__init__.py", "props.py", "prefs.py",
-                     "bpy_glue.py", "operators/__init__.py", "operators/import_capture.py",
+                     "blend/__init__.py", "blend/ids.py", "blend/clouds.py", "blend/rig.py",
+                     "blend/keys.py", "blend/actions.py", "operators/__init__.py", "operators/import_capture.py",
                      "panels/__init__.py", "panels/capture_panel.py",
                      "core/__init__.py", "core/capture.py", "core/skeleton.py"):
         assert required in names, required
@@ -133,7 +134,8 @@ def test_zip_installs_and_enables_in_fresh_bpy(built_zip, tmp_path):
     assert out["result"] == ["FINISHED"]
     assert out["enabled"] and out["scene_prop"] and out["operator"], out
     assert "tests" not in out["installed"] and "pyproject.toml" not in out["installed"]
-    assert {"core", "operators", "panels", "bpy_glue.py"} <= set(out["installed"])
+    assert {"core", "blend", "operators", "panels"} <= set(out["installed"])
+    assert not {"bpy_glue.py", "anim.py"} & set(out["installed"])
     assert out["poll_without_folder"] is False
     assert out["import"] == ["FINISHED"] and out["objects"] == 1
     assert out["disabled"], out

@@ -417,7 +417,7 @@ def test_failing_operators_leave_the_scene_and_the_addon_folder_alone(bpy, scene
     from conftest import RIG_FLOOR  # noqa: F401  (conftest's rig is in camera space)
     from depth_pose.core import world
 
-    glue = importlib.import_module(addon.__name__ + ".bpy_glue")
+    blend = importlib.import_module(addon.__name__ + ".blend")
     cap = bad_setup[0]
     files_before = _addon_files()
     s = scene.depth_pose
@@ -429,7 +429,7 @@ def test_failing_operators_leave_the_scene_and_the_addon_folder_alone(bpy, scene
     # a rig of the capture's true body (no reconstruction needed)
     from depth_pose.core.rigfolder import read_rig_folder
     rig = read_rig_folder(bad_setup[1]).rig
-    glue.build_rig(bpy.context, rig, world.camera_to_world(
+    blend.rig.build_rig(bpy.context, rig, world.camera_to_world(
         (np.array([0.0, -1.0, 0.0]), 1.0)))
     before = _scene_snapshot(bpy)
     assert "users_cube" in before["objects"]
