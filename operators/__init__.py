@@ -3,8 +3,9 @@
 ``jobs`` holds the worker-thread/modal machinery the long stages share, ``session``
 the per-scene cache between stages (and its load handler).
 """
-from . import (bake_completed, build_rig, evaluate, export_animation, fit_poses, import_capture,
-               inspect_capture, reconstruct_body, reset_settings, session)
+from . import (bake_completed, build_rig, evaluate, export_animation, fit_current_frame,
+               fit_poses, import_capture, inspect_capture, reconstruct_body, reset_settings,
+               session)
 
 _MODULES = (
     session,
@@ -13,6 +14,7 @@ _MODULES = (
     reconstruct_body,
     build_rig,
     fit_poses,
+    fit_current_frame,
     evaluate,
     bake_completed,
     export_animation,

@@ -1,6 +1,6 @@
 """What the stages hand each other within one Blender session, per scene.
 
-The reconstructed body, the core Rig and the last fits are kept here (numpy arrays,
+The reconstructed body and the core Rig are kept here (numpy arrays,
 not Blender data) so the next stage need not read them back from the scene. What
 matters also lives in the scene (the scan object, the rig objects, the keys, the
 results folder path), so a saved file can go on: every reader falls back to the
@@ -21,7 +21,45 @@ class Session:
     body_token: str = ""         # == the scan object's depth_pose_token
     rig: object = None           # core.rig.Rig as built (before any weight painting)
     rig_token: str = ""          # == the armature's depth_pose_token
-    fits: object = None          # core.stages.FitRun of the last Fit Poses
+    poses: object = None         # PoseData of the capture Fit Current Frame last read
+
+
+@dataclass(frozen=True)
+class PoseData:
+    """An opened capture and its pose frames' background (floor, walls, noise), read once
+    for Fit Current Frame; ``key`` tells when the folder changed (files added, rewritten)."""
+
+    key: tuple
+    capture: object              # core.capture.Capture
+    background: object           # core.clean.Background of the pose frames
+
+
+def _folder_key(folder) -> tuple:
+    """(folder, mtimes of poses/ and intrinsics.json): changes when the capture does."""
+    from pathlib import Path
+
+    folder = Path(folder)
+    stamps = []
+    for path in (folder / "poses", folder / "intrinsics.json"):
+        try:
+            stamps.append(path.stat().st_mtime_ns)
+        except OSError:
+            stamps.append(None)
+    return (str(folder), *stamps)
+
+
+def pose_data(scene, folder) -> PoseData:
+    """The capture at ``folder`` opened and its pose background, from this scene's cache
+    when the folder is unchanged (else read, about 0.1-0.5 s, and kept)."""
+    from ..core.capture import open_capture
+    from ..core.pipeline import pose_background
+
+    cache = get(scene)
+    key = _folder_key(folder)
+    if cache.poses is None or cache.poses.key != key:
+        capture = open_capture(folder)
+        cache.poses = PoseData(key=key, capture=capture, background=pose_background(capture))
+    return cache.poses
 
 
 _SESSIONS: dict[int, Session] = {}

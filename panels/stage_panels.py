@@ -16,7 +16,7 @@ class DEPTHPOSE_PT_body(DepthPoseStagePanel, bpy.types.Panel):
     bl_label = "Body"
 
     def draw(self, context):
-        from .. import bpy_glue
+        from .. import blend
 
         layout = self.layout
         s = context.scene.depth_pose
@@ -25,18 +25,18 @@ class DEPTHPOSE_PT_body(DepthPoseStagePanel, bpy.types.Panel):
         col.prop(s, "reconstruct_vertices")
         col.prop(s, "voxel_mm")
         layout.operator("depth_pose.reconstruct_body", icon='MESH_DATA')
-        scan = bpy_glue.find_scan(context.scene)
+        scan = blend.scan.find_scan(context.scene)
         if scan is None:
             layout.label(text="No body reconstructed")
             return
         col = layout.column(align=True)
         col.label(text=f"{len(scan.data.vertices)} vertices, {len(scan.data.polygons)} faces",
                   icon='MESH_DATA')
-        watertight = bool(scan.get(bpy_glue.WATERTIGHT, False))
+        watertight = bool(scan.get(blend.scan.WATERTIGHT, False))
         col.label(text="watertight" if watertight else "NOT watertight",
                   icon='CHECKMARK' if watertight else 'ERROR')
-        col.label(text=f"{scan.get(bpy_glue.FRAMES_USED, 0)} turntable frames fused")
-        if bpy_glue.find_rig(context.scene) is None:
+        col.label(text=f"{scan.get(blend.scan.FRAMES_USED, 0)} turntable frames fused")
+        if blend.rig.find_rig(context.scene) is None:
             next_stage(layout, "depth_pose.build_rig", "Build Rig")
 
 
@@ -44,7 +44,7 @@ class DEPTHPOSE_PT_rig(DepthPoseStagePanel, bpy.types.Panel):
     bl_label = "Rig"
 
     def draw(self, context):
-        from .. import bpy_glue
+        from .. import blend
 
         layout = self.layout
         s = context.scene.depth_pose
@@ -55,7 +55,7 @@ class DEPTHPOSE_PT_rig(DepthPoseStagePanel, bpy.types.Panel):
         op = layout.operator("depth_pose.build_rig", text="Build Rig from Selected Mesh",
                              icon='OUTLINER_OB_MESH')
         op.selected_mesh = True
-        rig = bpy_glue.find_rig(context.scene)
+        rig = blend.rig.find_rig(context.scene)
         if rig is None:
             layout.label(text="No rig built")
             return
@@ -65,7 +65,7 @@ class DEPTHPOSE_PT_rig(DepthPoseStagePanel, bpy.types.Panel):
         groups = sum(g.name in rig.armature.data.bones for g in rig.body.vertex_groups)
         col.label(text=f"{len(rig.body.data.vertices)} vertices, {groups} weight groups",
                   icon='GROUP_VERTEX')
-        if bpy_glue.fit_state(rig.armature) is None:
+        if blend.keys.fit_state(rig.armature) is None:
             next_stage(layout, "depth_pose.fit_poses", "Fit Poses")
 
 
@@ -73,7 +73,7 @@ class DEPTHPOSE_PT_fit(DepthPoseStagePanel, bpy.types.Panel):
     bl_label = "Fit"
 
     def draw(self, context):
-        from .. import bpy_glue
+        from .. import blend
 
         layout = self.layout
         scene = context.scene
@@ -86,13 +86,14 @@ class DEPTHPOSE_PT_fit(DepthPoseStagePanel, bpy.types.Panel):
         row.prop(s, "fit_scope", expand=True)
         layout.prop(s, "replace_results")
         layout.operator("depth_pose.fit_poses", icon='POSE_HLT')
+        layout.operator("depth_pose.fit_current_frame", icon='KEYFRAME_HLT')
         layout.operator("depth_pose.evaluate", icon='GRAPH')
-        rig = bpy_glue.find_rig(scene)
-        state = bpy_glue.fit_state(rig.armature) if rig is not None else None
+        rig = blend.rig.find_rig(scene)
+        state = blend.keys.fit_state(rig.armature) if rig is not None else None
         if state is None:
             layout.label(text="No frames fitted")
             return
-        capture = bpy_glue.capture_state(scene)
+        capture = blend.clouds.capture_state(scene)
         total = f" of {capture.poses}" if capture is not None and capture.poses else ""
         col = layout.column(align=True)
         col.label(text=f"{len(state.frames)}{total} frames fitted, mean RMSE "
@@ -116,7 +117,9 @@ class DEPTHPOSE_PT_output(DepthPoseStagePanel, bpy.types.Panel):
         row = layout.row()
         row.prop(s, "bake_scope", expand=True)
         layout.operator("depth_pose.bake_completed", icon='SCULPTMODE_HLT')
-        baked = sum(o.get("depth_pose_role") == "completed_body" for o in context.scene.objects)
+        from .. import blend
+
+        baked = len(blend.ids.find_objects(context.scene, blend.keys.COMPLETED_BODY_ROLE))
         if baked:
             layout.label(text=f"{baked} completed bodies baked")
         col = layout.column(align=True)

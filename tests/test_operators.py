@@ -653,3 +653,70 @@ def test_fitted_body_lies_on_its_depth_points(bpy, opened, blend):
         near.append(np.mean(d < 0.02))
     print(f"\n  body vertices within 2 cm of the shown points: {np.round(near, 2)}")
     assert min(near) >= 0.2, near
+
+
+def test_every_panel_default_is_the_cores(bpy, scene, addon):
+    """The panel (scene settings) and the preferences start from the core's own values,
+    read from the core's settings, never a number repeated in the add-on."""
+    import inspect
+
+    from depth_pose.core.fit import FitSettings
+    from depth_pose.core.reconstruct import ReconstructSettings
+    from depth_pose.core.rig import build_rig
+
+    rec, fit = ReconstructSettings(), FitSettings()
+    rig = inspect.signature(build_rig).parameters
+    core = {"reconstruct_max_frames": rec.max_frames or 0,          # 0 = all frames
+            "reconstruct_vertices": rec.target_vertices or 0,       # 0 = no decimation
+            "voxel_mm": 1000 * rec.voxel_size,
+            "weights": rig["weights"].default, "max_influences": rig["max_influences"].default,
+            "solver": fit.solver, "correspondences": fit.correspondences,
+            "max_iterations": fit.max_iterations}
+    prefs_mod = importlib.import_module(addon.__name__ + ".prefs")
+    assert set(prefs_mod.DEFAULTS) == set(core)
+    prefs = prefs_mod.get(bpy.context)
+    for name, value in core.items():
+        for owner in (scene.depth_pose, prefs):
+            got = owner.bl_rna.properties[name].default
+            assert got == pytest.approx(value), (type(owner).__name__, name, got, value)
+
+
+def _info_ms(line: str) -> tuple[float, float]:
+    """(total ms, scene ms) from Fit Current Frame's report."""
+    m = re.search(r"(\d+) ms \(fit (\d+) ms, scene (\d+) ms\)", line)
+    assert m, line
+    return float(m.group(1)), float(m.group(3))
+
+
+def test_fit_current_frame_keys_that_frame_only_and_adds_little(bpy, opened, blend, staged,
+                                                                 capsys):
+    """Fit Current Frame: synchronous, only the scene's current pose frame re-keyed, no
+    files written; what it adds to the fit itself (reading the rig back, keying) stays
+    small once the capture is cached in the session."""
+    rig = blend.rig.find_rig(opened)
+    _, before = blend.keys.read_pose_keys(rig.armature)
+    results = staged["out"] / "results.json"
+    stamp = results.stat().st_mtime_ns
+    first = blend.keys.fit_state(rig.armature).first_frame
+    opened.depth_pose.max_iterations = 3
+    timings = []
+    for k in (1, 2):                      # the first call reads the capture, the second not
+        opened.frame_set(first + k)
+        capsys.readouterr()
+        assert bpy.ops.depth_pose.fit_current_frame() == {'FINISHED'}
+        info = _infos(capsys)[-1]
+        assert f"fitted pose frame {k}: RMSE" in info and f"{POSE_FRAMES} frames keyed" in info
+        timings.append(_info_ms(info))
+        assert opened.frame_current == first + k
+    print(f"\n  Fit Current Frame (total ms, scene ms): cold {timings[0]}, warm {timings[1]}")
+    frames, after = blend.keys.read_pose_keys(rig.armature)
+    assert len(frames) == POSE_FRAMES
+    np.testing.assert_allclose(after[0].rotations, before[0].rotations, atol=1e-6)
+    assert results.stat().st_mtime_ns == stamp                  # no files written
+    state = blend.keys.fit_state(rig.armature)
+    assert state.mean_rmse < 0.03
+    assert timings[1][1] < 400, timings     # scene work of a warm call, ms (see report)
+    # a scene frame before pose frame 0 says so
+    opened.frame_set(first - 1)
+    with pytest.raises(RuntimeError, match="before pose frame 0"):
+        bpy.ops.depth_pose.fit_current_frame()
