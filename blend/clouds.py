@@ -18,6 +18,7 @@ from . import mesh as _mesh
 from .ids import FIRST_FRAME, INDEX, ROLE, SEQUENCE, SOURCE
 
 CAPTURE_ROLE = "capture"
+FRAME_ROLE = "frame"              # on each cloud object
 CAPTURE_COLLECTION = "Depth Pose Capture"
 POINTS_GROUP = "Depth Pose Points"
 POINTS_ROLE = "points_display"
@@ -66,7 +67,7 @@ def capture_state(scene) -> CaptureState | None:
         return None
     counts = {"turntable": 0, "poses": 0}
     for obj in root.all_objects:
-        if obj.get(ROLE) == "frame" and obj.get(SEQUENCE) in counts:
+        if obj.get(ROLE) == FRAME_ROLE and obj.get(SEQUENCE) in counts:
             counts[obj[SEQUENCE]] += 1
     return CaptureState(source=str(root.get(SOURCE, "")), turntable=counts["turntable"],
                         poses=counts["poses"], first_frame=int(root.get(FIRST_FRAME, 1)))
@@ -78,7 +79,7 @@ def pose_objects(scene) -> dict:
     if root is None:
         return {}
     return {int(o[INDEX]): o for o in root.all_objects
-            if o.get(ROLE) == "frame" and o.get(SEQUENCE) == "poses"}
+            if o.get(ROLE) == FRAME_ROLE and o.get(SEQUENCE) == "poses"}
 
 
 def remove_capture_collection(scene) -> bool:
@@ -122,7 +123,7 @@ def point_cloud_object(name: str, points: np.ndarray, collection, group=None,
     """A vertex-only mesh object holding ``points`` (N, 3) m, placed by ``transform``
     (4, 4; camera to world for a capture's clouds, identity by default)."""
     obj = bpy.data.objects.new(name, _mesh.new_mesh(name, points))
-    obj[ROLE] = "frame"
+    obj[ROLE] = FRAME_ROLE
     if transform is not None:
         obj.matrix_world = ids.matrix(transform)
     if group is not None:
@@ -184,7 +185,7 @@ def seat_capture_clouds(scene, camera_to_world: np.ndarray) -> None:
     ids.store_transform(root, camera_to_world)
     m = ids.matrix(camera_to_world)
     for obj in root.all_objects:
-        if obj.get(ROLE) == "frame":
+        if obj.get(ROLE) == FRAME_ROLE:
             obj.matrix_world = m
 
 
