@@ -251,3 +251,30 @@ def test_panels_draw(bpy, scene, addon, capture_dir, imported):
         assert "another folder" not in labels
     else:
         assert "No capture imported" in labels
+
+
+def test_import_capture_is_a_job_whose_cancel_is_recognised_by_type(bpy, addon, capture_dir):
+    """Import Capture runs like the other stages (a JobOperator: a worker thread in the
+    UI); Esc (progress -> True) raises the core's cancel type, which the operators
+    report as a cancel, not an error."""
+    jobs = importlib.import_module(addon.__name__ + ".operators.jobs")
+    imp = importlib.import_module(addon.__name__ + ".operators.import_capture")
+    errors = importlib.import_module(addon.__name__ + ".core.errors")
+    assert issubclass(imp.DEPTHPOSE_OT_import_capture, jobs.JobOperator)
+    seen = []
+
+    def progress(fraction, message):
+        seen.append(message)
+        return len(seen) > 2                    # Esc after two frames
+    with pytest.raises(errors.DepthPoseError) as info:
+        imp.read_clouds(capture_dir, 4, progress=progress)
+    assert isinstance(info.value, jobs.cancelled_types())
+    assert "after 2 of 5 frames" in str(info.value)
+    reports = []
+    op = type("Op", (), {"bl_label": "Import Capture",
+                         "report": lambda self, kind, msg: reports.append((set(kind), msg))})()
+    assert jobs.report_failure(op, info.value)
+    assert reports == [({'WARNING'}, f"Import Capture: {info.value}")]
+    clouds = imp.read_clouds(capture_dir, 4)   # uncancelled: every frame, camera space
+    assert [k for k, _ in clouds.turntable] == list(range(N_TURNTABLE))
+    assert len(clouds.poses) == N_POSES and clouds.transform.shape == (4, 4)
