@@ -118,7 +118,8 @@ def stored_transform(id_data) -> np.ndarray | None:
     """The (4, 4) camera-to-world transform stored on ``id_data``, or None."""
     if id_data is None or CAMERA_TO_WORLD not in id_data:
         return None
-    return np.asarray(id_data[CAMERA_TO_WORLD], dtype=np.float64).reshape(4, 4)
+    # a copy: np.asarray would view the ID property's buffer, freed with the file
+    return np.array(list(id_data[CAMERA_TO_WORLD]), dtype=np.float64).reshape(4, 4)
 
 
 def object_mode(context) -> None:

@@ -11,7 +11,7 @@ ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 DIR="${BPY_VENVS_DIR:-/tmp}"
 VERSIONS="${BLENDER_VERSIONS:-4.2.23 4.4.0 4.5.15}"
 PYTHON="${PYTHON:-python3.11}"
-TESTS=(tests/test_addon.py tests/test_anim.py tests/test_rig_blender.py tests/test_operators.py tests/test_viewport.py
+TESTS=(tests/test_addon.py tests/test_anim.py tests/test_rig_blender.py tests/test_operators.py
        tests/test_packaging.py tests/test_blendfile.py)
 mkdir -p "$DIR"
 

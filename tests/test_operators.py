@@ -1,8 +1,10 @@
 """Every stage operator through ``bpy.ops`` on a small synthetic capture (16 turntable,
 3 pose frames), the saved file going on, the exporters, and ``fit`` writing scene.blend.
 
-The stages run once (module fixture ``staged``: import, reconstruct, rig, fit, saved to
-a .blend); each test opens that file, so tests stay independent and cheap.
+The stages run once (module fixture ``staged``: import, reconstruct, rig, fit, measured
+as the viewport shows them, saved to a .blend); each test opens that file, so tests
+stay independent and cheap. The capture is issue 11's: a camera raised and tilted (1.3 m
+up, 15 deg down) and a held-out library body (dev_teen, never used to calibrate).
 """
 from __future__ import annotations
 
@@ -11,6 +13,7 @@ import importlib
 import io
 import json
 import re
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -20,16 +23,30 @@ from depth_pose.core import world
 from depth_pose.core.results import read_mesh_ply, read_results
 
 POSE_FRAMES = 3
+TURNTABLE_FRAMES = 16           # enough views for reconstruct_body (22.5 deg apart)
+CAMERA_HEIGHT, CAMERA_TILT = 1.3, 15.0
+BODY = Path(__file__).parent / "data" / "bodies" / "dev_teen.npz"
+NEAR = 0.02                     # issue 11's "within 2 cm"
+# Every 2nd pixel imported (~1.4 cm apart on the body at 2.5 m). At the default 4 (~2.7
+# cm apart) the same scene measured 27-36% of the body within 2 cm, at 2: 39-48%.
+STRIDE = 2
 
 
 @pytest.fixture(scope="module")
-def capture(tmp_path_factory):
+def tilted_capture(tmp_path_factory):
+    """(capture folder, truth) of the raised, tilted camera (about 10 s to write)."""
     from depth_pose.core import synth
 
     root = tmp_path_factory.mktemp("ops_synth")
-    cap, _truth = synth.write_synthetic_capture(root / "cap", seed=3, turntable_frames=16,
-                                                pose_frames=POSE_FRAMES)
-    return cap
+    cap, truth = synth.write_synthetic_capture(
+        root / "cap", seed=11, body=BODY, turntable_frames=TURNTABLE_FRAMES,
+        pose_frames=POSE_FRAMES, camera_height=CAMERA_HEIGHT, camera_tilt=CAMERA_TILT)
+    return cap, synth.read_truth(truth)
+
+
+@pytest.fixture(scope="module")
+def capture(tilted_capture):
+    return tilted_capture[0]
 
 
 def _infos(capsys):
@@ -47,20 +64,73 @@ def staged(bpy, addon, capture, tmp_path_factory):
     settings = bpy.context.scene.depth_pose
     settings.capture_dir = str(capture)
     settings.output_dir = str(out)
-    settings.import_stride = 8
+    settings.import_stride = STRIDE
     settings.reconstruct_vertices = 6000
     log = io.StringIO()
     with contextlib.redirect_stdout(log):
-        assert bpy.ops.depth_pose.import_capture() == {'FINISHED'}
+        assert bpy.ops.depth_pose.import_capture('INVOKE_DEFAULT') == {'FINISHED'}
         assert bpy.ops.depth_pose.reconstruct_body('INVOKE_DEFAULT') == {'FINISHED'}
         scan = blend.scan.find_scan(bpy.context.scene)
         scan_vertices = len(scan.data.vertices)
         assert bpy.ops.depth_pose.build_rig('INVOKE_DEFAULT') == {'FINISHED'}
         assert bpy.ops.depth_pose.fit_poses('INVOKE_DEFAULT') == {'FINISHED'}
-    blend = base / "staged.blend"
-    bpy.ops.wm.save_as_mainfile(filepath=str(blend))
-    return {"blend": blend, "out": out, "scan_vertices": scan_vertices,
-            "log": log.getvalue().splitlines()}
+    viewport = _measure_viewport(bpy, blend, bpy.context.scene)
+    path = base / "staged.blend"
+    bpy.ops.wm.save_as_mainfile(filepath=str(path))
+    return {"blend": path, "out": out, "scan_vertices": scan_vertices,
+            "log": log.getvalue().splitlines(), "viewport": viewport}
+
+
+def _cloud_points(obj, depsgraph) -> np.ndarray:
+    """(N, 3) world positions a capture cloud shows: the evaluated geometry's points
+    (what its Geometry Nodes modifier draws, 4.5+) or else its mesh vertices, under the
+    evaluated object's world matrix."""
+    evaluated = obj.evaluated_get(depsgraph)
+    co = None
+    if hasattr(evaluated, "evaluated_geometry"):
+        geometry = evaluated.evaluated_geometry()   # keep it alive while reading its parts
+        cloud = geometry.pointcloud
+        if cloud is not None and len(cloud.points):
+            flat = np.empty(3 * len(cloud.points), np.float32)
+            cloud.attributes["position"].data.foreach_get("vector", flat)
+            co = flat.reshape(-1, 3).astype(np.float64)
+    if co is None:
+        co = np.array([v.co[:] for v in obj.data.vertices], dtype=np.float64)
+    m = np.array(evaluated.matrix_world, dtype=np.float64)
+    return co @ m[:3, :3].T + m[:3, 3]
+
+
+def _measure_viewport(bpy, blend, scene) -> dict:
+    """What the live scene shows on each fitted pose frame, on the evaluated objects:
+    the fraction of body vertices within NEAR of the shown points, the points, the
+    body, the posed bones' heads (world), which pose clouds are visible; and the
+    transforms the clouds, scan and rig were placed with."""
+    from scipy.spatial import cKDTree
+
+    rig = blend.rig.find_rig(scene)
+    state = blend.keys.fit_state(rig.armature)
+    clouds = blend.clouds.pose_objects(scene)
+    frames = []
+    for k in state.frames:
+        scene.frame_set(state.first_frame + k)
+        depsgraph = bpy.context.evaluated_depsgraph_get()
+        body = blend.mesh.evaluated_vertices(rig.body, depsgraph)
+        points = _cloud_points(clouds[k], depsgraph)
+        d, _ = cKDTree(points).query(body)
+        m = np.array(rig.armature.evaluated_get(depsgraph).matrix_world)
+        heads = np.array([m[:3, :3] @ np.array(rig.armature.pose.bones[n].head) + m[:3, 3]
+                          for n in sk.JOINT_NAMES])
+        frames.append(dict(k=k, near=float(np.mean(d < NEAR)), body=body, points=points,
+                           heads=heads,
+                           shown=sorted(i for i, o in clouds.items() if not o.hide_viewport)))
+    root = blend.clouds.find_capture_collection(scene)
+    scan = blend.scan.find_scan(scene)
+    return dict(frames=frames, rig_transform=blend.rig.rig_transform(rig.armature),
+                scan_transform=blend.ids.stored_transform(scan),
+                clouds_transform=blend.ids.stored_transform(root),
+                cloud_matrices=[np.array(o.matrix_basis) for o in root.all_objects],
+                scan_vertices=blend.mesh.world_vertices(scan),
+                rest_vertices=blend.mesh.world_vertices(rig.body))
 
 
 @pytest.fixture
@@ -720,3 +790,59 @@ def test_fit_current_frame_keys_that_frame_only_and_adds_little(bpy, opened, ble
     opened.frame_set(first - 1)
     with pytest.raises(RuntimeError, match="before pose frame 0"):
         bpy.ops.depth_pose.fit_current_frame()
+
+
+# ---- issue 11: what the viewport shows after Import -> Reconstruct -> Rig -> Fit -------------
+# Measured in ``staged`` on the live scene (a new empty file, every stage through bpy.ops,
+# the clouds imported before the scan and the rig). The first version left the body 0.9 m
+# above its points: 1% of its vertices within 2 cm (1.4-2.8% on this capture).
+
+def test_fitted_body_lies_on_the_shown_points_on_every_frame(staged):
+    frames = staged["viewport"]["frames"]
+    near = [f["near"] for f in frames]
+    print(f"\n  body vertices within 2 cm of the shown points: {np.round(near, 3)}")
+    assert [f["k"] for f in frames] == list(range(POSE_FRAMES))
+    assert min(near) >= 0.20, near         # the issue's bar (one view sees 33-52%)
+
+
+def test_one_transform_for_clouds_scan_and_rig_floor_at_zero(staged):
+    v = staged["viewport"]
+    transform = v["rig_transform"]
+    np.testing.assert_allclose(v["scan_transform"], transform, atol=1e-9)
+    np.testing.assert_allclose(v["clouds_transform"], transform, atol=1e-9)
+    assert len(v["cloud_matrices"]) == TURNTABLE_FRAMES + POSE_FRAMES
+    for m in v["cloud_matrices"]:      # hidden objects are not evaluated: their matrix_basis
+        np.testing.assert_allclose(m, transform, atol=1e-6)
+    # the camera is where the capture put it: 1.3 m over the floor, pitched 15 deg down
+    forward = transform[:3, :3] @ np.array([0.0, 0.0, 1.0])     # the optical axis
+    pitch = np.degrees(np.arcsin(-forward[2]))
+    print(f"\n  camera at z {transform[2, 3]:.3f} m, pitched {pitch:.2f} deg down")
+    assert abs(transform[2, 3] - CAMERA_HEIGHT) < 0.03 and abs(pitch - CAMERA_TILT) < 1.0
+    # the scan stands on the floor, and the rig's rest body is the scan
+    scan_v, rest = v["scan_vertices"], v["rest_vertices"]
+    assert abs(scan_v[:, 2].min()) < 0.03, scan_v[:, 2].min()
+    assert rest.shape == scan_v.shape and np.abs(rest - scan_v).max() < 1e-4
+
+
+def test_each_frame_shows_its_own_cloud_with_the_floor_at_zero(staged):
+    for f in staged["viewport"]["frames"]:
+        assert f["shown"] == [f["k"]]
+        z = f["points"][:, 2]
+        floor = np.abs(z) < NEAR
+        print(f"\n  frame {f['k']}: {100 * floor.mean():.0f}% of points on z = 0 (+-2 cm), "
+              f"1st percentile z {np.percentile(z, 1) * 1000:.0f} mm")
+        assert floor.mean() > 0.1              # a tilted camera sees the floor, at z = 0
+        assert np.percentile(z, 1) > -NEAR     # and nothing below it
+        assert f["body"][:, 2].min() > -0.05   # the posed body does not sink into it
+
+
+def test_armature_joints_are_the_subjects(staged, tilted_capture):
+    """The posed bones' heads (evaluated, world) against the capture's true joints put in
+    the world by the same transform."""
+    v, truth = staged["viewport"], tilted_capture[1]
+    errors = [1000 * np.linalg.norm(f["heads"] - world.apply(v["rig_transform"],
+                                                             truth.pose_joints[f["k"]]),
+                                    axis=1).mean() for f in v["frames"]]
+    print(f"\n  mean joint error per frame (mm): {np.round(errors, 1)}")
+    # measured 15.6-24.2 mm (the fit's own error on this held-out body, 3 frames)
+    assert max(errors) < 35, errors
