@@ -289,9 +289,9 @@ def _cmd_rig(args) -> int:
             return 0
         from . import blend
 
-        scene = blend.scenefile.save_rig_scene(args.out / SCENE_BLEND, rig,
-                                        world.rig_to_world(rig.up, rig.front, rig.rest_vertices),
-                                        source=str(args.mesh.resolve()))
+        scene = blend.scenefile.save_rig_scene(
+            args.out / SCENE_BLEND, rig, world.rig_to_world(rig.up, rig.front, rig.rest_vertices),
+            source=str(args.mesh.resolve()))
         print(f"{PROG}: wrote {scene} (armature and weight-painted body)", flush=True)
     return 0
 

@@ -61,12 +61,12 @@ def write_pose_keys(armature, poses, first_frame: int = 1, scene=None, frames=No
     action = actions.new_action(armature, POSE_ACTION_NAME, POSE_ACTION_ROLE)
     for j, name in enumerate(JOINT_NAMES):
         for i in range(4):
-            actions.write_keys(actions.fcurve_ensure(armature, _rotation_path(name), i, name), frames,
-                       quats[:, j, i])
+            fc = actions.fcurve_ensure(armature, _rotation_path(name), i, name)
+            actions.write_keys(fc, frames, quats[:, j, i])
         if j == ROOT:
             for i in range(3):
-                actions.write_keys(actions.fcurve_ensure(armature, _location_path(name), i, name), frames,
-                           locs[:, i])
+                fc = actions.fcurve_ensure(armature, _location_path(name), i, name)
+                actions.write_keys(fc, frames, locs[:, i])
     if scene is not None:
         scene.frame_start = int(frames[0])
         scene.frame_end = int(frames[-1])

@@ -72,8 +72,8 @@ class DEPTHPOSE_OT_build_rig(JobOperator, bpy.types.Operator):
                 and len(body.vertices) == len(scan.data.vertices):
             vertices, faces = body.vertices, body.faces          # exact, as reconstructed
         else:
-            vertices, faces = blend.scan.scan_arrays(scan)         # saved file, or edited scan
-        self._transform = blend.rig.rig_transform(scan)
+            vertices, faces = blend.scan.scan_arrays(scan)       # saved file, or edited scan
+        self._transform = blend.ids.stored_transform(scan)
         self._scan = scan.name
         capture = _common.capture_folder(context) or _common.folder(scan.get(blend.ids.SOURCE, ""))
         if capture is not None and not capture.is_dir():

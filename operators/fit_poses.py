@@ -71,7 +71,7 @@ class DEPTHPOSE_OT_fit_poses(JobOperator, bpy.types.Operator):
                                    + (f"; see {run.out_dir}/results.json" if run.out_dir else ""))
             return {'CANCELLED'}
         state = blend.keys.key_fits(scene, arm, fitted, self._first, replace_all=self._all,
-                                  results=self._out)
+                                    results=self._out)
         if len(fitted) == 1 and not self._all:
             scene.frame_set(self._first + next(iter(fitted)))
         failed = f", {run.failed} failed" if run.failed else ""

@@ -39,9 +39,10 @@ class DEPTHPOSE_OT_reconstruct_body(JobOperator, bpy.types.Operator):
 
         token = session.new_token()
         rep = body.report
-        blend.scan.build_scan(context, body.vertices, body.faces, stages.floor_transform(body.floor),
-                            floor=body.floor, watertight=rep.watertight,
-                            frames_used=rep.frames_used, source=self._source, token=token)
+        blend.scan.build_scan(context, body.vertices, body.faces,
+                              stages.floor_transform(body.floor), floor=body.floor,
+                              watertight=rep.watertight, frames_used=rep.frames_used,
+                              source=self._source, token=token)
         cache = session.get(context.scene)
         cache.body, cache.body_token = body, token
         for message in body.messages:

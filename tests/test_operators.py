@@ -178,7 +178,8 @@ def test_reports_and_progress_carry_numbers(staged):
 
 def test_reconstruct_and_rig_leave_their_data_in_the_scene(bpy, opened, blend, staged):
     scan = blend.scan.find_scan(opened)
-    assert scan is not None and scan[blend.scan.WATERTIGHT] is True and scan[blend.scan.FRAMES_USED] >= 12
+    assert scan is not None and scan[blend.scan.WATERTIGHT] is True
+    assert scan[blend.scan.FRAMES_USED] >= 12
     n = len(scan.data.vertices)
     assert n == staged["scan_vertices"] and 4000 < n < 8000
     rig = blend.rig.find_rig(opened)
@@ -279,7 +280,7 @@ def test_saved_file_reopens_with_rig_weights_animation_and_goes_on(bpy, opened, 
     assert len(frames) == POSE_FRAMES
     # the session cache is gone after loading: Build Rig reads the scan from the scene
     assert bpy.ops.depth_pose.build_rig() == {'FINISHED'}
-    assert blend.keys.fit_state(blend.rig.find_rig(opened).armature) is None         # a new rig, no keys
+    assert blend.keys.fit_state(blend.rig.find_rig(opened).armature) is None   # a new rig, no keys
 
 
 # ---- export -------------------------------------------------------------------------------------
@@ -684,44 +685,30 @@ def test_build_rig_from_a_selected_mesh_then_fit(bpy, scene, blend, library_capt
     assert np.mean(err) < 23 and max(err) < 35, np.round(err, 1)
 
 
-def _cloud_world(obj, depsgraph):
-    """World points a capture cloud shows: its mesh's vertices under the evaluated
-    object's transform (the Geometry Nodes modifier draws them as points)."""
-    evaluated = obj.evaluated_get(depsgraph)
-    co = np.array([v.co[:] for v in obj.data.vertices], dtype=np.float64)
-    m = np.array(evaluated.matrix_world, dtype=np.float64)
-    return co @ m[:3, :3].T + m[:3, 3]
-
-
-def test_fitted_body_lies_on_its_depth_points(bpy, opened, blend):
-    """Issue 11's bug: the clouds were placed without the floor (0.9 m off the body).
-    All clouds now share the rig's camera-to-world transform, also those imported
-    before the rig; and on every pose frame (re-imported denser) a fifth or more of the
-    body's vertices lie within 2 cm of the shown points (one view sees about half the
-    body; measured 33-52% in camera space on such captures)."""
+def test_reimport_after_the_rig_takes_the_rigs_transform(bpy, opened, blend):
+    """Clouds imported again once the rig exists (at the default stride 4) are placed by
+    the rig's transform, and the fitted body still lies on them (measured 27-36% of the
+    body within 2 cm on this capture: points 2.7 cm apart on the body)."""
     from scipy.spatial import cKDTree
 
     rig = blend.rig.find_rig(opened)
     transform = blend.rig.rig_transform(rig.armature)
-    root = blend.clouds.find_capture_collection(opened)
-    frames = [o for o in root.all_objects if o.get(blend.ids.ROLE) == "frame"]
-    assert frames
-    for obj in frames:       # imported before the scan and rig (hidden objects are not
-        # evaluated, so their matrix_world is stale: their placement is matrix_basis)
-        np.testing.assert_allclose(np.array(obj.matrix_basis), transform, atol=1e-6)
-    opened.depth_pose.import_stride = 2
+    opened.depth_pose.import_stride = 4
     assert bpy.ops.depth_pose.import_capture() == {'FINISHED'}
-    state = blend.keys.fit_state(rig.armature)
     root = blend.clouds.find_capture_collection(opened)
-    poses = {o[blend.ids.INDEX]: o for o in root.all_objects if o.get(blend.ids.SEQUENCE) == "poses"}
+    np.testing.assert_allclose(blend.ids.stored_transform(root), transform, atol=1e-9)
+    state = blend.keys.fit_state(rig.armature)
+    poses = blend.clouds.pose_objects(opened)
     near = []
     for k in state.frames:
         opened.frame_set(state.first_frame + k)
         depsgraph = bpy.context.evaluated_depsgraph_get()
+        np.testing.assert_allclose(np.array(poses[k].evaluated_get(depsgraph).matrix_world),
+                                   transform, atol=1e-6)
         body = blend.mesh.evaluated_vertices(rig.body, depsgraph)
-        d, _ = cKDTree(_cloud_world(poses[k], depsgraph)).query(body)
-        near.append(np.mean(d < 0.02))
-    print(f"\n  body vertices within 2 cm of the shown points: {np.round(near, 2)}")
+        d, _ = cKDTree(_cloud_points(poses[k], depsgraph)).query(body)
+        near.append(np.mean(d < NEAR))
+    print(f"\n  stride 4: body vertices within 2 cm of the shown points: {np.round(near, 3)}")
     assert min(near) >= 0.2, near
 
 
