@@ -88,7 +88,15 @@ def add_fit_arguments(parser: argparse.ArgumentParser) -> None:
                              "default); a cleaned pose never fits the depth more than 3%% worse")
     parser.add_argument("--no-scene", action="store_true",
                         help="do not write OUT/scene.blend (written where bpy is importable)")
+    parser.add_argument("--rest-pose", choices=REST_POSE_CHOICES, default="captured",
+                        help="rest pose of the armature in OUT/scene.blend: as captured "
+                             "(default), t (arms level) or a (arms 45 degrees down); the "
+                             "animation is the same (every joint where it was fitted)")
     parser.add_argument("--quiet", action="store_true", help="no progress lines")
+
+
+#: --rest-pose of rig and fit (core/restpose.py).
+REST_POSE_CHOICES = ("captured", "t", "a")
 
 
 def pipeline_settings(args):
@@ -146,6 +154,9 @@ def _cmd_fit(args) -> int:
         print(f"{PROG}: {report.failed} pose frame(s) failed ({shown}): their entries in "
               f"{args.out / 'results.json'} say why", file=sys.stderr)
     if not args.no_scene:
+        if getattr(args, "rest_pose", "captured") != "captured":
+            from .core import restpose
+            report = restpose.repose_report(report, args.rest_pose)
         _write_scene_blend(args, report)
     return EXIT_OK if report.failed == 0 else EXIT_FRAMES_FAILED
 
@@ -258,6 +269,10 @@ def _add_rig_parser(sub) -> None:
                      help="skinning weights (default bone_heat)")
     rig.add_argument("--max-influences", type=int, default=4, metavar="K",
                      help="bones per vertex at most (default 4)")
+    rig.add_argument("--rest-pose", choices=REST_POSE_CHOICES, default="captured",
+                     help="rest pose of the rig: as the mesh stands (captured, default), t "
+                          "(arms level, legs straight) or a (arms 45 degrees down); the mesh "
+                          "is posed into it by its own weights")
     rig.add_argument("--overwrite", action="store_true", help="replace a rig already in OUT")
     rig.add_argument("--no-scene", action="store_true",
                      help="do not write OUT/scene.blend (written where bpy is importable)")
@@ -274,6 +289,9 @@ def _cmd_rig(args) -> int:
     up, front = rigfolder.parse_axis(args.up), rigfolder.parse_axis(args.front)
     body = rigfolder.load_body_mesh(args.mesh, up)
     rig = rigfolder.rig_from_mesh(body, up, front, args.weights, args.max_influences)
+    if args.rest_pose != "captured":
+        from .core import restpose
+        rig, _ = restpose.repose_rig(rig, args.rest_pose)
     path = rigfolder.write_rig_folder(args.out, rig, rig.up, rig.front, source=args.mesh.resolve(),
                                       overwrite=args.overwrite,
                                       extra={"scale_to_m": body.scale, "weights_kind": args.weights})

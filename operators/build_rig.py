@@ -31,6 +31,14 @@ class DEPTHPOSE_OT_build_rig(JobOperator, bpy.types.Operator):
                     "facing -Y, as in Blender's front view) instead of the reconstructed "
                     "body; the mesh itself is left as it is",
         default=False)
+    rest_pose: bpy.props.EnumProperty(
+        name="Rest Pose",
+        items=(('CAPTURED', "As Captured", "The rest pose the subject stood in"),
+               ('T', "T-Pose", "Arms level, legs straight down"),
+               ('A', "A-Pose", "Arms 45 degrees below level, legs straight down")),
+        description="Rest pose of the armature (the body is posed into it by its weights; "
+                    "fitted poses are relative to it)",
+        default='CAPTURED')
 
     @classmethod
     def poll(cls, context):
@@ -92,6 +100,11 @@ class DEPTHPOSE_OT_build_rig(JobOperator, bpy.types.Operator):
             built, to_rig = built
             self._transform = np.linalg.inv(to_rig)   # the rig's frame -> the world
             self._scan = self._from_mesh
+        if self.rest_pose != 'CAPTURED':
+            from dataclasses import replace
+
+            from ..core import restpose
+            built = replace(built, rig=restpose.repose_rig(built.rig, self.rest_pose.lower())[0])
         objects = bpy_glue.build_rig(context, built.rig, self._transform)
         token = session.new_token()
         objects.armature[bpy_glue.TOKEN] = token

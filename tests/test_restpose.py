@@ -1,0 +1,108 @@
+"""Rest pose as captured, T or A (core/restpose.py): the new rest has level (T) or
+45-degree (A) arms and straight legs, and every fitted frame's joints stay where they
+were, in core and in Blender; ``rig --rest-pose`` writes such a rig."""
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from depth_pose.core import armature as am
+from depth_pose.core import restpose
+from depth_pose.core import skeleton as sk
+from depth_pose.core.errors import DepthPoseError
+from depth_pose.core.retarget import angle_between_deg
+
+J = sk.JOINT_INDEX
+#: The bar the task sets: joints of every frame identical within 1e-5 m. Core measures
+#: ~1e-15 m (float64); Blender's float32 bones ~1e-6 m on a 2.6 m-away rig.
+SAME_M = 1e-5
+
+
+def _elevation_deg(rest, a, b):
+    left, up, _ = am.subject_axes(rest)
+    d = rest[J[b]] - rest[J[a]]
+    d /= np.linalg.norm(d)
+    return np.degrees(np.arcsin(np.clip(d @ up, -1, 1))), abs(d @ np.cross(left, up))
+
+
+@pytest.mark.parametrize("mode, arm_deg", [("t", 0.0), ("a", -45.0)])
+def test_rest_pose_shape_and_animation_unchanged(small_rig, random_pose, mode, arm_deg):
+    rig, offset = restpose.repose_rig(small_rig, mode)
+    rest = rig.rest_joints
+    for a, b in (("ShoulderLeft", "ElbowLeft"), ("ElbowLeft", "WristLeft"),
+                 ("ShoulderRight", "ElbowRight"), ("ElbowRight", "WristRight")):
+        elevation, forward = _elevation_deg(rest, a, b)
+        assert abs(elevation - arm_deg) < 0.01 and forward < 1e-6, (a, elevation)
+    for a, b in (("HipLeft", "KneeLeft"), ("KneeLeft", "AnkleLeft"),
+                 ("HipRight", "KneeRight"), ("KneeRight", "AnkleRight")):
+        assert abs(_elevation_deg(rest, a, b)[0] + 90.0) < 0.01
+    np.testing.assert_allclose(sk.bone_lengths(rest), sk.bone_lengths(small_rig.rest_joints),
+                               atol=1e-12)
+    # the body went with the skeleton: hand vertices are near the new wrists
+    near = np.linalg.norm(small_rig.rest_vertices - small_rig.rest_joints[J["WristLeft"]],
+                          axis=1) < 0.05
+    moved = np.linalg.norm(rig.rest_vertices[near] - rest[J["WristLeft"]], axis=1)
+    assert moved.max() < 0.08
+    rng = np.random.default_rng(1)
+    worst = 0.0
+    for _ in range(20):
+        pose = random_pose(rng)
+        before, _ = sk.forward_kinematics(small_rig.rest_joints, pose)
+        after, _ = sk.forward_kinematics(rest, restpose.convert_pose(pose, offset,
+                                                                     small_rig.rest_joints))
+        worst = max(worst, float(np.abs(after - before).max()))
+    assert worst < SAME_M
+
+
+def test_captured_is_identity_and_bad_mode(small_rig):
+    rig, offset = restpose.repose_rig(small_rig, "captured")
+    assert rig is small_rig and np.allclose(offset.rotations, np.eye(3))
+    with pytest.raises(DepthPoseError, match="rest pose 'x'"):
+        restpose.rest_offset(small_rig.rest_joints, "x")
+
+
+def test_blender_t_pose_rig_keeps_the_fitted_joints(bpy, scene, glue, small_rig, transform,
+                                                    random_pose):
+    """The T-pose armature, keyed with the converted poses, puts every bone head where
+    the captured rig's poses put the joints (world, after Blender's evaluation)."""
+    from depth_pose.core import world
+
+    rig, offset = restpose.repose_rig(small_rig, "t")
+    objects = glue.build_rig(bpy.context, rig, transform)
+    rng = np.random.default_rng(2)
+    poses = [random_pose(rng, 40.0) for _ in range(4)]
+    fitted = {k: (restpose.convert_pose(p, offset, small_rig.rest_joints), 0.01)
+              for k, p in enumerate(poses)}
+    glue.key_fits(scene, objects.armature, fitted, first_frame=1, replace_all=True)
+    arm = objects.armature
+    worst = 0.0
+    for k, pose in enumerate(poses):
+        scene.frame_set(1 + k)
+        expect = world.apply(transform, sk.forward_kinematics(small_rig.rest_joints, pose)[0])
+        heads = np.array([(arm.matrix_world @ arm.pose.bones[n].head) for n in sk.JOINT_NAMES])
+        worst = max(worst, float(np.abs(heads - expect).max()))
+    print(f"\nT-pose rig in Blender: worst joint {worst * 1e6:.2f} um from the captured rig's")
+    assert worst < SAME_M
+    # and the armature's rest is a T: the left upper arm bone points along the subject's left
+    bones = arm.data.bones
+    d = np.array(bones["ShoulderLeft"].tail_local) - np.array(bones["ShoulderLeft"].head_local)
+    left = world.apply(transform, small_rig.rest_joints)
+    left, _, _ = am.subject_axes(left)
+    assert angle_between_deg(d, left) < 0.01
+
+
+def test_rig_command_rest_pose(small_rig, tmp_path):
+    from depth_pose import cli
+    from depth_pose.core.results import joints_from_json, write_mesh_ply
+
+    mesh = tmp_path / "body.ply"
+    write_mesh_ply(mesh, small_rig.rest_vertices, small_rig.faces)
+    assert cli.main(["rig", str(mesh), "--out", str(tmp_path / "a"), "--rest-pose", "a",
+                     "--no-scene"]) == 0
+    rest = joints_from_json(json.loads((tmp_path / "a" / "rig.json").read_text())["rest_joints"])
+    elevation, _ = _elevation_deg(rest, "ShoulderLeft", "ElbowLeft")
+    assert abs(elevation + 45.0) < 0.01
+    with pytest.raises(SystemExit):
+        cli.main(["rig", str(mesh), "--out", str(tmp_path / "b"), "--rest-pose", "x"])
