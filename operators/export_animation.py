@@ -50,6 +50,16 @@ class DEPTHPOSE_OT_export_animation(bpy.types.Operator):
     bl_label = "Export Animation"
     bl_options = {'REGISTER'}
 
+    target_app: bpy.props.EnumProperty(
+        name="For",
+        items=(('GENERIC', "Generic", "Blender's defaults, metres, no leaf bones"),
+               ('UNITY', "Unity", "Metres, Y up, transforms applied"),
+               ('UNREAL', "Unreal", "Centimetres, Unreal's axis conversion"),
+               ('MIXAMO', "Mixamo", "Metres, Y up, textures embedded")),
+        description="Scale and axes of the file for the application it goes to "
+                    "(core/export_presets.py)",
+        default='GENERIC')
+
     @classmethod
     def poll(cls, context):
         s = _common.settings(context)
@@ -78,7 +88,12 @@ class DEPTHPOSE_OT_export_animation(bpy.types.Operator):
         arm, body = objects.armature, objects.body
         if arm.mode != 'OBJECT' and context.view_layer.objects.active == arm:
             bpy.ops.object.mode_set(mode='OBJECT')
-        if s.export_format == 'BVH' and s.bvh_y_up:
+        from ..core import export_presets
+
+        bvh_scale, bvh_y_up = export_presets.bvh_settings(self.target_app)
+        if self.target_app == 'GENERIC':
+            bvh_y_up = s.bvh_y_up
+        if s.export_format == 'BVH' and bvh_y_up:
             arm = _y_up_copy(context, arm)
         chosen = [arm] if s.export_format == 'BVH' else [arm, body]
         selected = [o for o in context.view_layer.objects if o.select_get()]
@@ -95,14 +110,11 @@ class DEPTHPOSE_OT_export_animation(bpy.types.Operator):
                     result = bpy.ops.export_anim.bvh(
                         filepath=str(path), frame_start=scene.frame_start,
                         frame_end=scene.frame_end, rotate_mode='NATIVE',
-                        root_transform_only=True)
+                        root_transform_only=True, global_scale=bvh_scale)
                 else:
                     result = bpy.ops.export_scene.fbx(
                         filepath=str(path), use_selection=True,
-                        object_types={'ARMATURE', 'MESH'}, add_leaf_bones=False,
-                        bake_anim=True, bake_anim_use_all_actions=False,
-                        bake_anim_use_nla_strips=False, bake_anim_force_startend_keying=True,
-                        bake_anim_step=1.0, bake_anim_simplify_factor=0.0)
+                        **export_presets.fbx_settings(self.target_app))
         finally:
             for obj in chosen:
                 obj.select_set(False)
