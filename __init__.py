@@ -8,8 +8,8 @@ This file only registers. It never imports bpy at module level, so
 def _modules():
     """Submodules with register()/unregister(), in registration order."""
     from . import props, prefs, operators, panels, cli
-    from .blend import retarget
-    return (props, prefs, operators, panels, retarget, cli)
+    from .blend import reshape, retarget
+    return (props, prefs, operators, panels, retarget, reshape, cli)
 
 
 def register():

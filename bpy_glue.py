@@ -491,7 +491,9 @@ def rig_from_objects(rig_objects: RigObjects, fallback_weights=None):
     inverse = np.linalg.inv(rig_transform(arm))
     bones = arm.data.bones
     heads = np.array([bones[name].head_local for name in JOINT_NAMES], dtype=np.float64)
-    vertices = world.apply(inverse, _mesh_coords(body.data))
+    from .blend.reshape import rest_shape_coords
+
+    vertices = world.apply(inverse, rest_shape_coords(body))  # with the artist's shape keys
     faces = _mesh_triangles(body.data)
     joints = world.apply(inverse, heads)
     weights = read_weights(body).tolil()

@@ -124,7 +124,10 @@ class DEPTHPOSE_PT_output(DepthPoseStagePanel, bpy.types.Panel):
         if s.export_format == 'BVH':
             col.prop(s, "bvh_y_up")
         col.prop(s, "export_path", text="")
-        layout.operator("depth_pose.export_animation", icon='EXPORT')
+        row = layout.row(align=True)
+        row.operator("depth_pose.export_animation", icon='EXPORT')
+        row.operator_menu_enum("depth_pose.export_animation", "target_app", text="For")
+        layout.operator("depth_pose.export_body_sequence", icon='MESH_DATA')
 
 
 classes = (DEPTHPOSE_PT_body, DEPTHPOSE_PT_rig, DEPTHPOSE_PT_fit, DEPTHPOSE_PT_output)
