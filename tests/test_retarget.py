@@ -133,7 +133,9 @@ def test_aligned_pairs_point_along_the_source():
 
 # ---- in Blender --------------------------------------------------------------------------
 
-N_FRAMES = 6
+N_RANDOM = 6           # frames 1-6: random poses (every joint up to 40 degrees off rest)
+N_MARCH = 30           # frames 7-36: one second of marching in place (core/synth/motion.py)
+N_FRAMES = N_RANDOM + N_MARCH
 
 
 @pytest.fixture
@@ -141,11 +143,35 @@ def retarget_mod(addon):
     return importlib.import_module(addon.__name__ + ".blend.retarget")
 
 
+def _march_poses(small_rig):
+    """The synthetic march (held-out motion, seed 4) on the small rig, camera axes, with
+    the root's travel; feet kept at the rest's height."""
+    from depth_pose.core.synth import body as sb
+    from depth_pose.core.synth import motion as sm
+    from depth_pose.core.synth.poses import to_camera_axes
+
+    a = sb.BODY_TO_CAMERA
+    offset = small_rig.rest_joints[sk.ROOT] - (small_rig.rest_joints @ a)[sk.ROOT] @ a.T
+    rest_body = (small_rig.rest_joints - offset) @ a
+    motion = sm.make_motion("march", rest_body, N_MARCH, seed=4)
+    local = to_camera_axes(motion.local, a)
+    poses = []
+    for k in range(N_MARCH):
+        pose = sk.Pose(local[k], a @ motion.offset[k])
+        joints, _ = sk.forward_kinematics(small_rig.rest_joints, pose)
+        lowest = max(joints[sk.JOINT_INDEX["AnkleLeft"], 1], joints[sk.JOINT_INDEX["AnkleRight"], 1])
+        rest_low = small_rig.rest_joints[sk.JOINT_INDEX["AnkleLeft"], 1]
+        t = pose.root_translation + np.array([0.0, rest_low - lowest, 0.0])   # +y is down
+        poses.append(sk.Pose(pose.rotations, t))
+    return poses
+
+
 @pytest.fixture
-def source(bpy, built, glue, random_pose):
-    """Our armature keyed with N_FRAMES random poses (frames 1..N)."""
+def source(bpy, built, glue, random_pose, small_rig):
+    """Our armature keyed on frames 1..N_FRAMES: random poses, then a march."""
     rng = np.random.default_rng(0)
-    fitted = {k: (random_pose(rng, 40.0), 0.01) for k in range(N_FRAMES)}
+    poses = [random_pose(rng, 40.0) for _ in range(N_RANDOM)] + _march_poses(small_rig)
+    fitted = {k: (p, 0.01) for k, p in enumerate(poses)}
     glue.key_fits(bpy.context.scene, built.armature, fitted, first_frame=1, replace_all=True)
     return built.armature
 
@@ -213,7 +239,7 @@ def _check_follow(bpy, source, target, bone_map, check_bones=None):
     src_bones = {n: source.pose.bones[n] for n in sk.JOINT_NAMES}
     src_rest = {n: np.array(source.matrix_world) @ np.array(source.data.bones[n].matrix_local)
                 for n in sk.JOINT_NAMES}
-    pairs = check_bones or [(p.source, p.target) for p in bone_map.pairs if p.align]
+    pairs = check_bones if check_bones is not None else [(p.source, p.target) for p in bone_map.pairs if p.align]
     worst, root_err = 0.0, 0.0
     scene.frame_set(1)
     root_rest = None
@@ -251,7 +277,8 @@ def test_retarget_onto_mixamo_t_pose(bpy, source, retarget_mod):
     bone_map = rt.guess_bone_map(target.data.bones.keys())
     before, _ = _check_follow(bpy, source, target, bone_map)
     assert before > 30.0                  # the check can fail: the motion is far from rest
-    result = retarget_mod.retarget(bpy.context, source, target, bone_map, 1, N_FRAMES, chunk=4)
+    result = retarget_mod.retarget(bpy.context, source, target, bone_map, 1, N_FRAMES,
+                                   chunk=16)   # 3 chunks
     assert result.frames == (1, N_FRAMES) and result.action.name.startswith("Mixamo")
     _no_constraints_left(bpy, target)
     assert sum(len(pb.constraints) for pb in target.pose.bones) == 0
@@ -291,21 +318,38 @@ def test_retarget_onto_rigify_metarig(bpy, source, retarget_mod):
     assert worst < ALIGN_BAR_DEG and root_err < ROOT_BAR_M
 
 
-def test_retarget_onto_generated_rigify_rig(bpy, source, retarget_mod):
-    """The generated rig is driven through its FK controls; its ORG limb bones (which the
-    DEF bones follow) point along ours."""
+@pytest.fixture(scope="session")
+def rigify_blend(bpy, addon, tmp_path_factory):
+    """A .blend holding a Rigify rig generated from the human metarig, in an empty scene
+    (generation takes 5-20 s, once; it is slower next to other objects)."""
     import addon_utils
 
     addon_utils.enable("rigify", default_set=True)
+    bpy.ops.wm.read_homefile(use_empty=True)
     bpy.ops.object.armature_human_metarig_add()
-    meta = bpy.context.active_object
     bpy.ops.pose.rigify_generate()
     rig = next(o for o in bpy.context.scene.objects
-               if o.type == 'ARMATURE' and o is not meta and "torso" in o.data.bones)
+               if o.type == 'ARMATURE' and "torso" in o.data.bones)
+    rig.name = "GeneratedRig"
+    path = tmp_path_factory.mktemp("rigify") / "rig.blend"
+    bpy.ops.wm.save_as_mainfile(filepath=str(path), check_existing=False)
+    bpy.ops.wm.read_homefile(use_empty=True)
+    return path
+
+
+def test_retarget_onto_generated_rigify_rig(bpy, rigify_blend, source, retarget_mod):
+    """The generated rig is driven through its FK controls; its ORG limb bones (which the
+    DEF bones follow) point along ours."""
+    with bpy.data.libraries.load(str(rigify_blend)) as (src, dst):
+        dst.objects = ["GeneratedRig"]
+    rig = dst.objects[0]
+    bpy.context.scene.collection.objects.link(rig)
+    bpy.context.view_layer.update()
     constraints_before = sum(len(pb.constraints) for pb in rig.pose.bones)
     bone_map = rt.guess_bone_map(rig.data.bones.keys())
     assert bone_map.kind == "rigify" and bone_map.root_target == "torso"
-    retarget_mod.retarget(bpy.context, source, rig, bone_map, 1, N_FRAMES)
+    result = retarget_mod.retarget(bpy.context, source, rig, bone_map, 1, N_FRAMES)
+    print(f"\nrigify generated rig: {N_FRAMES} frames baked in {result.seconds:.2f} s")
     assert sum(len(pb.constraints) for pb in rig.pose.bones) == constraints_before
     _no_constraints_left(bpy, rig)
     limbs = [(p.source, "ORG-" + p.target.replace("_fk", "")) for p in bone_map.pairs
@@ -313,7 +357,10 @@ def test_retarget_onto_generated_rigify_rig(bpy, source, retarget_mod):
     limbs += [(p.source, "DEF-" + p.target.replace("_fk", "")) for p in bone_map.pairs
               if p.target.startswith(("hand_fk", "foot_fk", "toe_fk"))]
     worst, _ = _check_follow(bpy, source, rig, bone_map, check_bones=limbs)
-    print(f"\nrigify generated rig: worst ORG limb bone {worst:.4f} deg over {len(limbs)} bones")
+    _, root_err = _check_follow(bpy, source, rig, bone_map, check_bones=[])
+    print(f"rigify generated rig: worst ORG/DEF limb bone {worst:.4f} deg over {len(limbs)} "
+          f"bones, torso root {1000 * root_err:.3f} mm")
+    assert root_err < ROOT_BAR_M
     assert len(limbs) == 20 and worst < ALIGN_BAR_DEG
 
 
