@@ -106,3 +106,26 @@ def test_rig_command_rest_pose(small_rig, tmp_path):
     assert abs(elevation + 45.0) < 0.01
     with pytest.raises(SystemExit):
         cli.main(["rig", str(mesh), "--out", str(tmp_path / "b"), "--rest-pose", "x"])
+
+
+def test_fit_report_reposed_keeps_every_frames_joints(small_rig, random_pose):
+    """What ``fit --rest-pose a`` writes into scene.blend: the report's rig reposed and
+    each fitted pose converted; the fitted joints (camera space) are unchanged."""
+    from depth_pose.core.fit import FrameFit
+    from depth_pose.core.pipeline import PipelineReport
+
+    rng = np.random.default_rng(4)
+    fits = []
+    for _ in range(3):
+        pose = random_pose(rng)
+        joints, _ = sk.forward_kinematics(small_rig.rest_joints, pose)
+        fits.append(FrameFit(pose=pose, joints=joints, init_pose=pose, init_joints=joints,
+                             energies=(1.0,), iterations=1, converged=True, seconds=0.0))
+    report = PipelineReport(frames=4, fitted=3, failed=1, mean_rmse=0.01, seconds=0.0,
+                            rig=small_rig, fits=tuple(fits) + (None,))
+    out = restpose.repose_report(report, "a")
+    assert out.fits[3] is None and out.rig is not small_rig
+    for fit in out.fits[:3]:
+        joints, _ = sk.forward_kinematics(out.rig.rest_joints, fit.pose)
+        assert np.abs(joints - fit.joints).max() < SAME_M
+    assert restpose.repose_report(report, "captured") is report
