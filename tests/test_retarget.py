@@ -176,14 +176,15 @@ def source(bpy, built, glue, random_pose, small_rig):
     return built.armature
 
 
-def _armature(bpy, name, bones, location=(0, 0, 0), rotation_z=0.0):
+def _armature(bpy, name, bones, location=(0, 0, 0), rotation=(0.0, 0.0, 0.0), scale=1.0):
     """An armature from (name, parent, head, tail) rows, placed in the world."""
     context = bpy.context
     data = bpy.data.armatures.new(name)
     obj = bpy.data.objects.new(name, data)
     context.scene.collection.objects.link(obj)
     obj.location = location
-    obj.rotation_euler = (0.0, 0.0, rotation_z)
+    obj.rotation_euler = rotation
+    obj.scale = (scale, scale, scale)
     context.view_layer.objects.active = obj
     bpy.ops.object.mode_set(mode='EDIT')
     made = {}
@@ -199,9 +200,11 @@ def _armature(bpy, name, bones, location=(0, 0, 0), rotation_z=0.0):
     return obj
 
 
-def _mixamo_t_pose(bpy, prefix="mixamorig:"):
+def _mixamo_t_pose(bpy, prefix="mixamorig:", fbx_import=False):
     """A Mixamo-named armature in a T-pose (arms level), 0.9 times a 1.75 m body,
-    facing -Y, moved and turned in the world."""
+    facing -Y, moved and turned in the world. fbx_import: as a Mixamo FBX arrives in
+    Blender, bones in centimetres, Y up, under an object scaled 0.01 and turned 90
+    degrees about X."""
     s = 0.9
     rows = []
     for side, x in (("Left", 1.0), ("Right", -1.0)):
@@ -220,9 +223,15 @@ def _mixamo_t_pose(bpy, prefix="mixamorig:"):
             ("Spine2", "Spine1", (0, 0, 1.30), (0, 0, 1.44)),
             ("Neck", "Spine2", (0, 0, 1.44), (0, 0.01, 1.54)),
             ("Head", "Neck", (0, 0.01, 1.54), (0, 0.01, 1.72))] + rows
+    if fbx_import:
+        to_y_up = np.array([[1.0, 0, 0], [0, 0, 1.0], [0, -1.0, 0]])   # undone by +90 about X
+        rows = [(prefix + n, prefix + p if p else None, 100 * s * to_y_up @ h,
+                 100 * s * to_y_up @ t) for n, p, h, t in rows]
+        return _armature(bpy, "Mixamo", rows, location=(1.5, 0.5, 0.0),
+                         rotation=(np.pi / 2, 0.0, 0.4), scale=0.01)
     rows = [(prefix + n, prefix + p if p else None, np.multiply(h, s), np.multiply(t, s))
             for n, p, h, t in rows]
-    return _armature(bpy, "Mixamo", rows, location=(1.5, 0.5, 0.0), rotation_z=0.4)
+    return _armature(bpy, "Mixamo", rows, location=(1.5, 0.5, 0.0), rotation=(0.0, 0.0, 0.4))
 
 
 def _world_rot(obj, pb):
@@ -272,8 +281,9 @@ def _no_constraints_left(bpy, target):
     assert bpy.data.objects.get("Depth Pose Retarget Guide") is None
 
 
-def test_retarget_onto_mixamo_t_pose(bpy, source, retarget_mod):
-    target = _mixamo_t_pose(bpy)
+@pytest.mark.parametrize("fbx_import", [False, True], ids=["metres", "fbx_cm_scaled"])
+def test_retarget_onto_mixamo_t_pose(bpy, source, retarget_mod, fbx_import):
+    target = _mixamo_t_pose(bpy, fbx_import=fbx_import)
     bone_map = rt.guess_bone_map(target.data.bones.keys())
     before, _ = _check_follow(bpy, source, target, bone_map)
     assert before > 30.0                  # the check can fail: the motion is far from rest
@@ -283,7 +293,7 @@ def test_retarget_onto_mixamo_t_pose(bpy, source, retarget_mod):
     _no_constraints_left(bpy, target)
     assert sum(len(pb.constraints) for pb in target.pose.bones) == 0
     worst, root_err = _check_follow(bpy, source, target, bone_map)
-    print(f"\nmixamo T-pose: worst aligned bone {worst:.4f} deg, root {1000 * root_err:.3f} mm")
+    print(f"\nmixamo T-pose ({'cm, scaled' if fbx_import else 'm'}): worst aligned bone {worst:.4f} deg, root {1000 * root_err:.3f} mm")
     assert worst < ALIGN_BAR_DEG and root_err < ROOT_BAR_M
     # non-aligned bones (pelvis, trunk) turn from rest exactly as ours
     scene = bpy.context.scene
@@ -384,3 +394,18 @@ def test_operators_guess_save_load_retarget(bpy, source, tmp_path):
     s.pairs[3].target = "NoSuchBone"
     with pytest.raises(RuntimeError, match="lacks: NoSuchBone"):
         bpy.ops.depth_pose.retarget()
+
+
+def test_cancelled_retarget_leaves_no_constraint(bpy, source, retarget_mod):
+    target = _mixamo_t_pose(bpy)
+    bone_map = rt.guess_bone_map(target.data.bones.keys())
+    calls = []
+
+    def cancelled():
+        calls.append(1)
+        return len(calls) > 1                     # after the first chunk
+    with pytest.raises(DepthPoseError, match="cancelled"):
+        retarget_mod.retarget(bpy.context, source, target, bone_map, 1, N_FRAMES, chunk=10,
+                              cancelled=cancelled)
+    _no_constraints_left(bpy, target)
+    assert sum(len(pb.constraints) for pb in target.pose.bones) == 0
