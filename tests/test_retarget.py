@@ -404,8 +404,9 @@ def test_cancelled_retarget_leaves_no_constraint(bpy, source, retarget_mod):
     def cancelled():
         calls.append(1)
         return len(calls) > 1                     # after the first chunk
-    with pytest.raises(DepthPoseError, match="cancelled"):
+    with pytest.raises(Exception, match="cancelled") as raised:   # the extension's own class
         retarget_mod.retarget(bpy.context, source, target, bone_map, 1, N_FRAMES, chunk=10,
                               cancelled=cancelled)
+    assert type(raised.value).__name__ == "DepthPoseError"
     _no_constraints_left(bpy, target)
     assert sum(len(pb.constraints) for pb in target.pose.bones) == 0
