@@ -51,7 +51,9 @@ class DEPTHPOSE_PT_rig(DepthPoseStagePanel, bpy.types.Panel):
         col = layout.column(align=True)
         col.prop(s, "weights")
         col.prop(s, "max_influences")
-        layout.operator("depth_pose.build_rig", icon='ARMATURE_DATA')
+        row = layout.row(align=True)
+        row.operator("depth_pose.build_rig", icon='ARMATURE_DATA')
+        row.operator_menu_enum("depth_pose.build_rig", "rest_pose", text="Rest Pose")
         op = layout.operator("depth_pose.build_rig", text="Build Rig from Selected Mesh",
                              icon='OUTLINER_OB_MESH')
         op.selected_mesh = True

@@ -129,3 +129,23 @@ def test_fit_report_reposed_keeps_every_frames_joints(small_rig, random_pose):
         joints, _ = sk.forward_kinematics(out.rig.rest_joints, fit.pose)
         assert np.abs(joints - fit.joints).max() < SAME_M
     assert restpose.repose_report(report, "captured") is report
+
+
+def test_build_rig_operator_rest_pose(bpy, scene, glue, small_rig):
+    """Build Rig from Selected Mesh with Rest Pose T: the armature's arms are level."""
+    cam = small_rig.rest_vertices
+    zup = np.stack([cam[:, 0], cam[:, 2] - cam[:, 2].mean(), -cam[:, 1]], axis=1)
+    zup[:, 2] -= zup[:, 2].min()
+    mesh = bpy.data.meshes.new("artist_body")
+    mesh.from_pydata(zup.astype(np.float32), [], small_rig.faces.astype(np.int32))
+    obj = bpy.data.objects.new("artist_body", mesh)
+    scene.collection.objects.link(obj)
+    bpy.context.view_layer.objects.active = obj
+    obj.select_set(True)
+    assert bpy.ops.depth_pose.build_rig(selected_mesh=True, rest_pose='T') == {'FINISHED'}
+    bones = glue.find_rig(scene).armature.data.bones
+    heads = np.array([bones[n].head_local for n in sk.JOINT_NAMES])
+    for a, b in (("ShoulderLeft", "ElbowLeft"), ("ElbowRight", "WristRight")):
+        elevation, _ = _elevation_deg(heads, a, b)
+        assert abs(elevation) < 0.01
+    assert _elevation_deg(heads, "KneeLeft", "AnkleLeft")[0] < -89.99
