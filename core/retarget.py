@@ -55,8 +55,8 @@ class BonePair:
 class BoneMap:
     """Which of our joints drives which target bone; see the module docstring.
 
-    kind: what the guess recognised ("rigify_metarig", "rigify", "rigify_deform",
-    "mixamo", "generic" or "preset").
+    kind: what the guess recognised ("depth_pose", "rigify_metarig", "rigify",
+    "rigify_deform", "mixamo", "generic" or "preset").
     """
 
     pairs: tuple[BonePair, ...]
@@ -147,20 +147,22 @@ def _finish(bone_map: BoneMap) -> BoneMap:
 # Side markers, tried on the name without its namespace prefix ("mixamorig:", "Armature|").
 _SIDE_PATTERNS = {
     "Left": (re.compile(r"(?:^|[._\-\s])(?:l|left)(?:$|[._\-\s\d])", re.IGNORECASE),
-             re.compile(r"left", re.IGNORECASE)),
+             re.compile(r"left", re.IGNORECASE), re.compile(r"^l(?=[A-Z])")),   # Daz "lHand"
     "Right": (re.compile(r"(?:^|[._\-\s])(?:r|right)(?:$|[._\-\s\d])", re.IGNORECASE),
-              re.compile(r"right", re.IGNORECASE)),
+              re.compile(r"right", re.IGNORECASE), re.compile(r"^r(?=[A-Z])")),
 }
 # Helper bones of other rigs that must never take the motion.
-_SKIP = re.compile(r"twist|roll|ik|pole|target|mch|tweak|end$|nub|_end|finger|thumb|index|"
-                   r"middle|ring|pinky|eye|jaw|toe_?end|breast|ctrl|helper|socket|prop|weapon",
-                   re.IGNORECASE)
+_SKIP = re.compile(r"twist|roll|(?:^|[._\-\s])ik|ik(?:$|[._\-\s])|pole|target|mch|"
+                   r"tweak|nub|finger|thumb|index|middle|ring|pinky|eye|jaw|breast|ctrl|"
+                   r"helper|socket|prop|weapon", re.IGNORECASE)
+#: End bones ("HeadTop_End", "LeftToe_End", "hand_end"), not "lShldrBend".
+_END = re.compile(r"[._\-\s][Ee]nd$|End$")
 # (category, keywords in the cleaned name, checked in order: the first match wins).
 _CATEGORIES = (
     ("hand", ("hand", "wrist", "palm")),
     ("forearm", ("forearm", "lowerarm", "elbow", "lowarm", "arm2")),
     ("clavicle", ("clavicle", "collar", "shoulder")),
-    ("upper_arm", ("upperarm", "uparm", "arm1", "arm")),
+    ("upper_arm", ("upperarm", "uparm", "shldr", "arm1", "arm")),
     ("toe", ("toe", "ball")),
     ("foot", ("foot", "ankle")),
     ("thigh", ("thigh", "upleg", "upperleg", "femur", "leg1")),
@@ -181,15 +183,16 @@ def _base(name: str) -> str:
 
 
 def _side(base: str) -> str | None:
-    for side, (separated, word) in _SIDE_PATTERNS.items():
-        if separated.search(base) or word.search(base):
+    for side, patterns in _SIDE_PATTERNS.items():
+        if any(p.search(base) for p in patterns):
             return side
     return None
 
 
 def _clean(base: str) -> str:
     """Lower-case letters and digits, side markers removed."""
-    s = re.sub(r"(?i)(?:^|[._\-\s])(?:l|r|left|right)(?=$|[._\-\s\d])", " ", base)
+    s = re.sub(r"^[lr](?=[A-Z])", "", base)
+    s = re.sub(r"(?i)(?:^|[._\-\s])(?:l|r|left|right)(?=$|[._\-\s\d])", " ", s)
     s = re.sub(r"(?i)left|right", "", s)
     return re.sub(r"[^a-z0-9]", "", s.lower())
 
@@ -211,7 +214,7 @@ def _guess_generic(names: list[str]) -> BoneMap:
     found: dict[str, list[str]] = {}
     for name in names:
         base = _base(name)
-        if _SKIP.search(base) and not re.search(r"(?i)hips?$", base):
+        if (_SKIP.search(base) or _END.search(base)) and not re.search(r"(?i)hips?$", base):
             continue
         clean = _clean(base)
         category = _category(clean)
@@ -276,6 +279,14 @@ def guess_bone_map(bone_names) -> BoneMap:
         raise DepthPoseError("the target armature has no bones; pick the armature of the "
                              "character to animate")
     have = set(names)
+    for name in names:                              # our own skeleton, maybe prefixed
+        if name.endswith("ShoulderCenter"):
+            prefix = name[:-len("ShoulderCenter")]
+            if all(prefix + j in have for j in sk.JOINT_NAMES):
+                pairs = tuple(BonePair(j, prefix + j, True) for j in sk.JOINT_NAMES)
+                return _finish(BoneMap(pairs, prefix + sk.JOINT_NAMES[sk.ROOT],
+                                       sk.JOINT_NAMES[sk.ROOT], name="Depth Pose skeleton",
+                                       kind="depth_pose"))
     if {"torso", "upper_arm_fk.L", "thigh_fk.L"} <= have:
         return _from_table(_RIGIFY_RIG, have, "", "torso", "rigify", "Rigify (generated rig)")
     for prefix in ("DEF-", "ORG-"):

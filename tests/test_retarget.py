@@ -83,6 +83,28 @@ def test_guess_other_humanoids():
     assert s["L_Elbow"][0] == "ElbowLeft" and s["Knee.R"][0] == "KneeRight"
     assert s["LeftToe"][0] == "FootLeft" and s["Chest"][0] == "ShoulderCenter"
     assert other.unmapped == ()
+    daz = ["hip", "pelvis", "abdomenLower", "abdomenUpper", "chestLower", "chestUpper",
+           "neckLower", "neckUpper", "head", "lCollar", "lShldrBend", "lShldrTwist",
+           "lForearmBend", "lForearmTwist", "lHand", "rCollar", "rShldrBend", "rForearmBend",
+           "rHand", "lThighBend", "lThighTwist", "lShin", "lFoot", "lToe", "rThighBend",
+           "rShin", "rFoot", "rToe", "lIndex1"]
+    s = _sides(rt.guess_bone_map(daz))
+    assert s["lShldrBend"] == ("ShoulderLeft", True) and s["rForearmBend"][0] == "ElbowRight"
+    assert s["lCollar"] == ("ShoulderCenter", False) and s["rToe"][0] == "FootRight"
+    assert s["hip"][0] == "HipCenter" and s["abdomenLower"][0] == "Spine"
+    assert s["chestUpper"][0] == "ShoulderCenter" and "lShldrTwist" not in s
+    cc = ["CC_Base_" + n for n in ("Hip", "Pelvis", "Waist", "Spine01", "Spine02", "Head",
+                                   "L_Clavicle", "L_Upperarm", "L_Forearm", "L_Hand",
+                                   "R_Clavicle", "R_Upperarm", "R_Forearm", "R_Hand",
+                                   "L_Thigh", "L_Calf", "L_Foot", "L_ToeBase",
+                                   "R_Thigh", "R_Calf", "R_Foot", "R_ToeBase")]
+    m = rt.guess_bone_map(cc)
+    s = _sides(m)
+    assert m.root_target == "CC_Base_Hip" and s["CC_Base_R_Calf"][0] == "KneeRight"
+    assert s["CC_Base_Waist"][0] == "Spine" and s["CC_Base_Spine02"][0] == "ShoulderCenter"
+    own = rt.guess_bone_map(["Armature_" + j for j in sk.JOINT_NAMES])
+    assert own.kind == "depth_pose" and own.root_target == "Armature_ShoulderCenter"
+    assert own.root_source == "ShoulderCenter" and len(own.pairs) == sk.NUM_JOINTS
     with pytest.raises(DepthPoseError, match="no bones"):
         rt.guess_bone_map([])
 
