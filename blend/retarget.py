@@ -234,6 +234,11 @@ def retarget(context, source, target, bone_map, frame_start: int, frame_end: int
             root_index = len(targets) - 1
     pairs_map = rt.BoneMap(tuple(order), bone_map.root_target, bone_map.root_source)
 
+    own = sorted({n for n in targets for c in target.pose.bones[n].constraints
+                  if not c.name.startswith(CONSTRAINT_PREFIX) and not c.mute})
+    if own:
+        notes.append(f"the target's own constraints on {', '.join(own)} still act on the "
+                     "baked keys; mute them to see the motion as retargeted")
     switched = _switch_rigify_to_fk(target)
     if switched:
         notes.append(f"Rigify limbs switched to FK: {', '.join(switched)}")

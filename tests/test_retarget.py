@@ -382,6 +382,8 @@ def test_retarget_onto_generated_rigify_rig(bpy, rigify_blend, source, retarget_
     assert bone_map.kind == "rigify" and bone_map.root_target == "torso"
     result = retarget_mod.retarget(bpy.context, source, rig, bone_map, 1, N_FRAMES)
     print(f"\nrigify generated rig: {N_FRAMES} frames baked in {result.seconds:.2f} s")
+    assert any("switched to FK" in note for note in result.notes)
+    assert all(rig.pose.bones[n]["IK_FK"] == 1.0 for n in ("upper_arm_parent.L", "thigh_parent.R"))
     assert sum(len(pb.constraints) for pb in rig.pose.bones) == constraints_before
     _no_constraints_left(bpy, rig)
     limbs = [(p.source, "ORG-" + p.target.replace("_fk", "")) for p in bone_map.pairs
