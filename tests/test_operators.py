@@ -355,6 +355,21 @@ class _Layout:
         self.calls.append(("operator", kw.get("text", idname)))
         return _OperatorProperties(rna)
 
+    def operator_menu_enum(self, idname, prop, **kw):
+        module, name = idname.split(".")
+        rna = getattr(getattr(self.bpy.ops, module), name).get_rna_type()
+        assert prop in rna.properties, (idname, prop)
+        self.calls.append(("operator", kw.get("text", idname)))
+
+    def prop_search(self, data, name, search_data, search_name, **_kw):
+        assert name in data.bl_rna.properties and search_name in search_data.bl_rna.properties
+        self.calls.append(("prop", name))
+
+    def template_list(self, list_type, list_id, data, name, active_data, active_name, **_kw):
+        assert hasattr(self.bpy.types, list_type), list_type
+        assert name in data.bl_rna.properties and active_name in active_data.bl_rna.properties
+        self.calls.append(("list", name))
+
     def label(self, text="", **_kw):
         self.calls.append(("label", text))
 
@@ -366,7 +381,7 @@ class _Layout:
 
 def _draw_all(bpy):
     calls = []
-    names = ("main", "capture", "body", "rig", "fit", "output")
+    names = ("main", "capture", "body", "rig", "fit", "output", "retarget")
     for name in names:
         panel = getattr(bpy.types, f"DEPTHPOSE_PT_{name}")
         assert panel.bl_category == "Depth Pose" and panel.bl_space_type == 'VIEW_3D'

@@ -412,6 +412,12 @@ def test_operators_guess_save_load_retarget(bpy, source, tmp_path):
     s.pairs.clear()
     assert bpy.ops.depth_pose.load_bone_map(filepath=str(path)) == {'FINISHED'}
     assert len(s.pairs) == 22 and s.pairs[0].align
+    from test_operators import _Layout                   # the panel draws with a target set
+
+    calls = []
+    bpy.types.DEPTHPOSE_PT_retarget.draw(type("Fake", (), {"layout": _Layout(bpy, calls)})(),
+                                         bpy.context)
+    assert ("list", "pairs") in calls and ("prop", "root_target") in calls
     scene.frame_start, scene.frame_end = 1, N_FRAMES
     assert bpy.ops.depth_pose.retarget() == {'FINISHED'}
     _no_constraints_left(bpy, target)
