@@ -108,9 +108,7 @@ def test_rig_command_rest_pose(small_rig, tmp_path):
         cli.main(["rig", str(mesh), "--out", str(tmp_path / "b"), "--rest-pose", "x"])
 
 
-def test_fit_report_reposed_keeps_every_frames_joints(small_rig, random_pose):
-    """What ``fit --rest-pose a`` writes into scene.blend: the report's rig reposed and
-    each fitted pose converted; the fitted joints (camera space) are unchanged."""
+def _fake_report(small_rig, random_pose):
     from depth_pose.core.fit import FrameFit
     from depth_pose.core.pipeline import PipelineReport
 
@@ -121,8 +119,14 @@ def test_fit_report_reposed_keeps_every_frames_joints(small_rig, random_pose):
         joints, _ = sk.forward_kinematics(small_rig.rest_joints, pose)
         fits.append(FrameFit(pose=pose, joints=joints, init_pose=pose, init_joints=joints,
                              energies=(1.0,), iterations=1, converged=True, seconds=0.0))
-    report = PipelineReport(frames=4, fitted=3, failed=1, mean_rmse=0.01, seconds=0.0,
-                            rig=small_rig, fits=tuple(fits) + (None,))
+    return PipelineReport(frames=4, fitted=3, failed=1, mean_rmse=0.01, seconds=0.0,
+                          rig=small_rig, fits=tuple(fits) + (None,))
+
+
+def test_fit_report_reposed_keeps_every_frames_joints(small_rig, random_pose):
+    """What ``fit --rest-pose a`` writes into scene.blend: the report's rig reposed and
+    each fitted pose converted; the fitted joints (camera space) are unchanged."""
+    report = _fake_report(small_rig, random_pose)
     out = restpose.repose_report(report, "a")
     assert out.fits[3] is None and out.rig is not small_rig
     for fit in out.fits[:3]:
@@ -149,3 +153,33 @@ def test_build_rig_operator_rest_pose(bpy, scene, glue, small_rig):
         elevation, _ = _elevation_deg(heads, a, b)
         assert abs(elevation) < 0.01
     assert _elevation_deg(heads, "KneeLeft", "AnkleLeft")[0] < -89.99
+
+
+def test_fit_scene_blend_in_a_pose(bpy, addon, small_rig, random_pose, tmp_path):
+    """cli's scene.blend writer with --rest-pose a: the saved armature's bone heads on
+    every keyed frame are the fitted joints."""
+    import importlib
+    from argparse import Namespace
+
+    cli = importlib.import_module(addon.__name__ + ".cli")
+    report = _fake_report(small_rig, random_pose)
+    out = tmp_path / "out"
+    out.mkdir()
+    args = Namespace(out=out, capture=tmp_path, rest_pose="a")
+    cli._write_scene_blend(args, restpose.repose_report(report, args.rest_pose))
+    bpy.ops.wm.open_mainfile(filepath=str(out / "scene.blend"))
+    glue = importlib.import_module(addon.__name__ + ".bpy_glue")
+    arm = glue.find_rig(bpy.context.scene).armature
+    transform = glue.rig_transform(arm)
+    from depth_pose.core import world
+    worst = 0.0
+    for k in range(3):
+        bpy.context.scene.frame_set(1 + k)
+        heads = np.array([arm.matrix_world @ arm.pose.bones[n].head for n in sk.JOINT_NAMES])
+        worst = max(worst, float(np.abs(heads - world.apply(transform, report.fits[k].joints)).max()))
+    assert worst < SAME_M
+    bones = arm.data.bones
+    rest = world.apply(np.linalg.inv(transform),
+                       np.array([bones[n].head_local for n in sk.JOINT_NAMES]))
+    assert abs(_elevation_deg(rest, "ShoulderLeft", "ElbowLeft")[0] + 45.0) < 0.01
+    bpy.ops.wm.read_homefile(use_empty=True)
