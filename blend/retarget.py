@@ -299,9 +299,9 @@ def _bake(context, target, bone_names, frames, chunk, progress, cancelled):
     adt = target.animation_data or target.animation_data_create()
     action = bpy.data.actions.new(target.name + ACTION_SUFFIX)
     adt.action = action
-    selected = {pb.name: pb.select for pb in target.pose.bones}
+    selected = {pb.name: _selected(pb) for pb in target.pose.bones}
     for pb in target.pose.bones:
-        pb.select = pb.name in bone_names
+        _select(pb, pb.name in bone_names)
     options = anim_utils.BakeOptions(
         only_selected=True, do_pose=True, do_object=False, do_visual_keying=True,
         do_constraint_clear=False, do_parents_clear=False, do_clean=False,
@@ -324,8 +324,21 @@ def _bake(context, target, bone_names, frames, chunk, progress, cancelled):
                 progress(0.3 + 0.7 * min(1.0, (start + chunk) / len(frames)))
     finally:
         for pb in target.pose.bones:
-            pb.select = selected.get(pb.name, False)
+            _select(pb, selected.get(pb.name, False))
     return action
+
+
+def _selected(pb) -> bool:
+    """Bone selection: PoseBone.select from Blender 5.0 (what its baker reads), else
+    Bone.select (4.2-4.5, what their baker reads)."""
+    return pb.select if hasattr(pb, "select") else pb.bone.select
+
+
+def _select(pb, value: bool) -> None:
+    if hasattr(pb, "select"):
+        pb.select = value
+    else:
+        pb.bone.select = value
 
 
 # ---- settings, operators, panel ----------------------------------------------------------
