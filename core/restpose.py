@@ -2,8 +2,8 @@
 
 A new rest is the captured rest posed by one rest offset ``P0`` (local rotations ``Q_j``,
 world rotations ``W0_j``, no root translation): arms turned level (T) or 45 degrees
-below level (A) in the subject's frontal plane, legs straight down, every other joint
-as captured. A fitted pose ``P`` (world rotations ``W_j``) becomes ``P'`` on the new rest
+below level (A) in the subject's frontal plane, legs straight (knees unbent) in the
+frontal plane at the captured stance width, every other joint as captured. A fitted pose ``P`` (world rotations ``W_j``) becomes ``P'`` on the new rest
 with world rotations ``W_j W0_j^T``, i.e. local rotations
 
     R'_j = W0_parent(j) R_j W0_j^T,     t' = t
@@ -45,7 +45,7 @@ def rest_offset(rest_joints: np.ndarray, mode: str) -> sk.Pose:
     if mode == "captured":
         return sk.Pose.identity()
     rest = np.asarray(rest_joints, dtype=np.float64)
-    left, up, _ = am.subject_axes(rest)
+    left, up, forward = am.subject_axes(rest)
     drop = np.radians(0.0 if mode == "t" else A_POSE_ARM_DEG)
     world = np.tile(np.eye(3), (sk.NUM_JOINTS, 1, 1))
     for shoulder, elbow, wrist, side in _ARMS:
@@ -54,8 +54,13 @@ def rest_offset(rest_joints: np.ndarray, mode: str) -> sk.Pose:
         world[J[elbow]] = rotation_between(rest[J[wrist]] - rest[J[elbow]], target)
         world[J[wrist]] = world[J[elbow]]               # the hand stays in line with the forearm
     for hip, knee, ankle, foot in _LEGS:
-        world[J[hip]] = rotation_between(rest[J[knee]] - rest[J[hip]], -up)
-        world[J[knee]] = rotation_between(rest[J[ankle]] - rest[J[knee]], -up)
+        # straight leg in the frontal plane, at the captured stance width: the hip-ankle
+        # line without its forward-back part (forcing the legs vertical would close the
+        # stance and push heavy thighs into each other)
+        line = rest[J[ankle]] - rest[J[hip]]
+        line = line - (line @ forward) * forward
+        world[J[hip]] = rotation_between(rest[J[knee]] - rest[J[hip]], line)
+        world[J[knee]] = rotation_between(rest[J[ankle]] - rest[J[knee]], line)
         world[J[ankle]] = world[J[knee]]                # the foot keeps its angle to the shin
         world[J[foot]] = world[J[knee]]
     parents = np.array(sk.PARENTS)

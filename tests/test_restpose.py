@@ -35,9 +35,17 @@ def test_rest_pose_shape_and_animation_unchanged(small_rig, random_pose, mode, a
                  ("ShoulderRight", "ElbowRight"), ("ElbowRight", "WristRight")):
         elevation, forward = _elevation_deg(rest, a, b)
         assert abs(elevation - arm_deg) < 0.01 and forward < 1e-6, (a, elevation)
-    for a, b in (("HipLeft", "KneeLeft"), ("KneeLeft", "AnkleLeft"),
-                 ("HipRight", "KneeRight"), ("KneeRight", "AnkleRight")):
-        assert abs(_elevation_deg(rest, a, b)[0] + 90.0) < 0.01
+    left, up, forward = am.subject_axes(rest)
+    cap = small_rig.rest_joints
+    for hip, knee, ankle in (("HipLeft", "KneeLeft", "AnkleLeft"),
+                             ("HipRight", "KneeRight", "AnkleRight")):
+        thigh, shin = rest[J[knee]] - rest[J[hip]], rest[J[ankle]] - rest[J[knee]]
+        assert angle_between_deg(thigh, shin) < 0.01                    # knee straight
+        assert abs(thigh @ forward) < 1e-9 and (thigh @ up) < 0         # in the frontal plane
+        # the captured stance width: the sideways angle of the hip-ankle line is kept
+        line = cap[J[ankle]] - cap[J[hip]]
+        side = np.degrees(np.arctan2(line @ left, -(line @ up)))
+        assert abs(np.degrees(np.arctan2(thigh @ left, -(thigh @ up))) - side) < 0.01
     np.testing.assert_allclose(sk.bone_lengths(rest), sk.bone_lengths(small_rig.rest_joints),
                                atol=1e-12)
     # the body went with the skeleton: hand vertices are near the new wrists
@@ -136,7 +144,7 @@ def test_fit_report_reposed_keeps_every_frames_joints(small_rig, random_pose):
 
 
 def test_build_rig_operator_rest_pose(bpy, scene, glue, small_rig):
-    """Build Rig from Selected Mesh with Rest Pose T: the armature's arms are level."""
+    """Build Rig from Selected Mesh with Rest Pose T: level arms, straight legs."""
     cam = small_rig.rest_vertices
     zup = np.stack([cam[:, 0], cam[:, 2] - cam[:, 2].mean(), -cam[:, 1]], axis=1)
     zup[:, 2] -= zup[:, 2].min()
@@ -152,7 +160,10 @@ def test_build_rig_operator_rest_pose(bpy, scene, glue, small_rig):
     for a, b in (("ShoulderLeft", "ElbowLeft"), ("ElbowRight", "WristRight")):
         elevation, _ = _elevation_deg(heads, a, b)
         assert abs(elevation) < 0.01
-    assert _elevation_deg(heads, "KneeLeft", "AnkleLeft")[0] < -89.99
+    left, up, forward = am.subject_axes(heads)
+    thigh = heads[J["KneeLeft"]] - heads[J["HipLeft"]]
+    shin = heads[J["AnkleLeft"]] - heads[J["KneeLeft"]]
+    assert angle_between_deg(thigh, shin) < 0.01 and abs(thigh @ forward) < 1e-4
 
 
 def test_fit_scene_blend_in_a_pose(bpy, addon, small_rig, random_pose, tmp_path):
