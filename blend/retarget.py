@@ -273,16 +273,20 @@ def retarget(context, source, target, bone_map, frame_start: int, frame_end: int
     finally:
         scene.frame_set(current)
 
-    guide = _build_guide(context, target, targets)
-    constraints = []
+    guide, constraints = None, []
     try:
+        guide = _build_guide(context, target, targets)
         _key_guide(guide, frames, all_rot, root_index, root_positions)
         constraints = _add_constraints(target, guide, targets, root_index, rotate)
         action = _bake(context, target, set(targets), frames, chunk, progress, cancelled)
     finally:
         for pb, c in constraints:
             pb.constraints.remove(c)
-        _remove_guide(guide)
+        remove_retarget_constraints(target)         # any a failure left half made
+        if guide is None:
+            guide = bpy.data.objects.get(GUIDE_NAME)
+        if guide is not None:
+            _remove_guide(guide)
         scene.frame_set(current)
     if progress is not None:
         progress(1.0)
