@@ -358,8 +358,17 @@ def _poll_target(obj):
     return obj.type == 'ARMATURE' and not obj.get("depth_pose_role")
 
 
+def _joint_items():
+    from ..core.skeleton import JOINT_NAMES
+    return [(n, n, f"the fitted joint {n}") for n in JOINT_NAMES]
+
+
+_JOINT_ITEMS = _joint_items()   # kept referenced: Blender does not copy enum item strings
+
+
 class DEPTHPOSE_PG_bone_pair(bpy.types.PropertyGroup):
-    source: bpy.props.StringProperty(name="Joint", description="One of the 18 fitted joints")
+    source: bpy.props.EnumProperty(name="Joint", items=_JOINT_ITEMS,
+                                   description="One of the 18 fitted joints")
     target: bpy.props.StringProperty(name="Bone", description="Bone of the target armature")
     align: bpy.props.BoolProperty(
         name="Align", default=True,
@@ -375,7 +384,9 @@ class DEPTHPOSE_PG_retarget(bpy.types.PropertyGroup):
     active_pair: bpy.props.IntProperty(default=0)
     root_target: bpy.props.StringProperty(
         name="Root Bone", description="Target bone that takes the root motion (hips)")
-    root_source: bpy.props.StringProperty(name="Root Joint", default="HipCenter")
+    root_source: bpy.props.EnumProperty(name="Root Joint", items=_JOINT_ITEMS,
+                                        default="HipCenter",
+                                        description="Joint whose travel the root bone follows")
     preset_path: bpy.props.StringProperty(name="Preset", subtype='FILE_PATH',
                                           description="Bone map preset (.json)")
 
@@ -565,7 +576,7 @@ class DEPTHPOSE_OT_retarget(_TargetOperator, bpy.types.Operator):
 class DEPTHPOSE_UL_bone_pairs(bpy.types.UIList):
     def draw_item(self, context, layout, data, item, icon, active_data, active_propname):
         row = layout.row(align=True)
-        row.prop(item, "source", text="", emboss=False)
+        row.prop(item, "source", text="")
         tgt = data.target
         if tgt is not None and tgt.type == 'ARMATURE':
             row.prop_search(item, "target", tgt.data, "bones", text="")
@@ -597,7 +608,9 @@ class DEPTHPOSE_PT_retarget(_panel_base(), bpy.types.Panel):
         col.operator("depth_pose.bone_pair_add", text="", icon='ADD')
         col.operator("depth_pose.bone_pair_remove", text="", icon='REMOVE')
         if s.target is not None:
-            layout.prop_search(s, "root_target", s.target.data, "bones")
+            row = layout.row(align=True)
+            row.prop_search(s, "root_target", s.target.data, "bones")
+            row.prop(s, "root_source", text="")
         layout.operator("depth_pose.retarget", icon='ARMATURE_DATA')
 
 
