@@ -1,5 +1,6 @@
 """The Blender side of the add-on (bpy): scene objects, keyframes, operators' helpers.
 
-``retarget.py``: the fitted motion baked onto the user's own armature; ``restpose.py``:
-the rig's rest pose as captured, T or A; ``reshape.py``: reshaped bodies exported per frame.
+``retarget.py``: the fitted motion baked onto the user's own armature (bone map panel,
+operators); ``reshape.py``: the rest body as the artist reshaped it, and the posed body
+exported per frame.
 """
