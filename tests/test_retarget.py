@@ -312,6 +312,11 @@ def test_retarget_onto_mixamo_t_pose(bpy, source, retarget_mod, fbx_import):
     result = retarget_mod.retarget(bpy.context, source, target, bone_map, 1, N_FRAMES,
                                    chunk=16)   # 3 chunks
     assert result.frames == (1, N_FRAMES) and result.action.name.startswith("Mixamo")
+    anim = importlib.import_module(retarget_mod.__name__.rsplit(".", 2)[0] + ".anim")
+    curves = list(anim.action_fcurves(target))
+    keyed = {fc.data_path.split('"')[1] for fc in curves}
+    assert keyed == set(bone_map.targets())             # the mapped bones, nothing else
+    assert all(len(fc.keyframe_points) == N_FRAMES for fc in curves)   # one key a frame
     _no_constraints_left(bpy, target)
     assert sum(len(pb.constraints) for pb in target.pose.bones) == 0
     worst, root_err = _check_follow(bpy, source, target, bone_map)
