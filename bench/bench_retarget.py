@@ -51,7 +51,7 @@ def _source(frames: int):
               sp.csr_matrix(body.weights))
     bpy.ops.wm.read_homefile(use_empty=True)
     objects = bpy_glue.build_rig(bpy.context, rig, world.camera_to_world(FLOOR))
-    poses, k = [], 0
+    poses = []
     for name in ("march", "wave", "squat"):
         n = frames // 3 if name != "squat" else frames - 2 * (frames // 3)
         m = sm.make_motion(name, body.joints, n, seed=5)
@@ -64,7 +64,8 @@ def _source(frames: int):
 
 
 def _mixamo():
-    rows = [("Hips", None, (0, 0, 0.97), (0, 0, 1.07)), ("Spine", "Hips", (0, 0, 1.07), (0, 0, 1.19)),
+    rows = [("Hips", None, (0, 0, 0.97), (0, 0, 1.07)),
+            ("Spine", "Hips", (0, 0, 1.07), (0, 0, 1.19)),
             ("Spine1", "Spine", (0, 0, 1.19), (0, 0, 1.30)),
             ("Spine2", "Spine1", (0, 0, 1.30), (0, 0, 1.44)),
             ("Neck", "Spine2", (0, 0, 1.44), (0, 0.01, 1.54)),
@@ -77,7 +78,8 @@ def _mixamo():
                  (f"{side}UpLeg", "Hips", (0.09 * x, 0, 0.95), (0.10 * x, 0, 0.52)),
                  (f"{side}Leg", f"{side}UpLeg", (0.10 * x, 0, 0.52), (0.10 * x, 0.02, 0.09)),
                  (f"{side}Foot", f"{side}Leg", (0.10 * x, 0.02, 0.09), (0.10 * x, -0.11, 0.02)),
-                 (f"{side}ToeBase", f"{side}Foot", (0.10 * x, -0.11, 0.02), (0.10 * x, -0.18, 0.02))]
+                 (f"{side}ToeBase", f"{side}Foot", (0.10 * x, -0.11, 0.02),
+                  (0.10 * x, -0.18, 0.02))]
     data = bpy.data.armatures.new("Mixamo")
     obj = bpy.data.objects.new("Mixamo", data)
     bpy.context.scene.collection.objects.link(obj)

@@ -142,8 +142,8 @@ def _key_guide(guide, frames, rotations, root_index, root_positions):
         basis = np.einsum("ba,fbc->fac", r, rotations[:, k])        # R_rest^T G(t)
         quats = am.continuous_quaternions(am.quaternions_from_matrices(basis))
         for i in range(4):
-            anim.write_keys(anim.fcurve_ensure(guide, f'pose.bones["{pb.name}"].rotation_quaternion',
-                                               i, pb.name), frames, quats[:, i])
+            path = f'pose.bones["{pb.name}"].rotation_quaternion'
+            anim.write_keys(anim.fcurve_ensure(guide, path, i, pb.name), frames, quats[:, i])
         if k == root_index:
             loc = (root_positions - rest[:3, 3]) @ r                   # R_rest^T (p - head)
             for i in range(3):

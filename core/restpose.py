@@ -3,7 +3,8 @@
 A new rest is the captured rest posed by one rest offset ``P0`` (local rotations ``Q_j``,
 world rotations ``W0_j``, no root translation): arms turned level (T) or 45 degrees
 below level (A) in the subject's frontal plane, legs straight (knees unbent) in the
-frontal plane at the captured stance width, every other joint as captured. A fitted pose ``P`` (world rotations ``W_j``) becomes ``P'`` on the new rest
+frontal plane at the captured stance width, every other joint as captured. A fitted
+pose ``P`` (world rotations ``W_j``) becomes ``P'`` on the new rest
 with world rotations ``W_j W0_j^T``, i.e. local rotations
 
     R'_j = W0_parent(j) R_j W0_j^T,     t' = t

@@ -34,8 +34,8 @@ class DEPTHPOSE_OT_build_rig(JobOperator, bpy.types.Operator):
     rest_pose: bpy.props.EnumProperty(
         name="Rest Pose",
         items=(('CAPTURED', "As Captured", "The rest pose the subject stood in"),
-               ('T', "T-Pose", "Arms level, legs straight down"),
-               ('A', "A-Pose", "Arms 45 degrees below level, legs straight down")),
+               ('T', "T-Pose", "Arms level, legs straight"),
+               ('A', "A-Pose", "Arms 45 degrees below level, legs straight")),
         description="Rest pose of the armature (the body is posed into it by its weights; "
                     "fitted poses are relative to it)",
         default='CAPTURED')

@@ -97,7 +97,6 @@ def test_rebake_and_sequence_pick_up_the_reshape(bpy, keyed, glue, small_rig, tr
                                                  addon, tmp_path):
     built, poses = keyed
     reshape = importlib.import_module(addon.__name__ + ".blend.reshape")
-    scene = bpy.context.scene
     body = built.body
     i = _pick_vertex(small_rig)
     first = glue.bake_completed(bpy.context, built, [2], 1)[0]

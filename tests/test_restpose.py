@@ -187,7 +187,8 @@ def test_fit_scene_blend_in_a_pose(bpy, addon, small_rig, random_pose, tmp_path)
     for k in range(3):
         bpy.context.scene.frame_set(1 + k)
         heads = np.array([arm.matrix_world @ arm.pose.bones[n].head for n in sk.JOINT_NAMES])
-        worst = max(worst, float(np.abs(heads - world.apply(transform, report.fits[k].joints)).max()))
+        fitted = world.apply(transform, report.fits[k].joints)
+        worst = max(worst, float(np.abs(heads - fitted).max()))
     assert worst < SAME_M
     bones = arm.data.bones
     rest = world.apply(np.linalg.inv(transform),

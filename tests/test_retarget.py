@@ -181,7 +181,8 @@ def _march_poses(small_rig):
     for k in range(N_MARCH):
         pose = sk.Pose(local[k], a @ motion.offset[k])
         joints, _ = sk.forward_kinematics(small_rig.rest_joints, pose)
-        lowest = max(joints[sk.JOINT_INDEX["AnkleLeft"], 1], joints[sk.JOINT_INDEX["AnkleRight"], 1])
+        lowest = max(joints[sk.JOINT_INDEX["AnkleLeft"], 1],
+                     joints[sk.JOINT_INDEX["AnkleRight"], 1])
         rest_low = small_rig.rest_joints[sk.JOINT_INDEX["AnkleLeft"], 1]
         t = pose.root_translation + np.array([0.0, rest_low - lowest, 0.0])   # +y is down
         poses.append(sk.Pose(pose.rotations, t))
@@ -270,7 +271,8 @@ def _check_follow(bpy, source, target, bone_map, check_bones=None):
     src_bones = {n: source.pose.bones[n] for n in sk.JOINT_NAMES}
     src_rest = {n: np.array(source.matrix_world) @ np.array(source.data.bones[n].matrix_local)
                 for n in sk.JOINT_NAMES}
-    pairs = check_bones if check_bones is not None else [(p.source, p.target) for p in bone_map.pairs if p.align]
+    pairs = check_bones if check_bones is not None else \
+        [(p.source, p.target) for p in bone_map.pairs if p.align]
     worst, root_err = 0.0, 0.0
     scene.frame_set(1)
     root_rest = None
@@ -320,7 +322,8 @@ def test_retarget_onto_mixamo_t_pose(bpy, source, retarget_mod, fbx_import):
     _no_constraints_left(bpy, target)
     assert sum(len(pb.constraints) for pb in target.pose.bones) == 0
     worst, root_err = _check_follow(bpy, source, target, bone_map)
-    print(f"\nmixamo T-pose ({'cm, scaled' if fbx_import else 'm'}): worst aligned bone {worst:.4f} deg, root {1000 * root_err:.3f} mm")
+    print(f"\nmixamo T-pose ({'cm, scaled' if fbx_import else 'm'}): worst aligned bone "
+          f"{worst:.4f} deg, root {1000 * root_err:.3f} mm")
     assert worst < ALIGN_BAR_DEG and root_err < ROOT_BAR_M
     # non-aligned bones (pelvis, trunk) turn from rest exactly as ours
     scene = bpy.context.scene
