@@ -95,12 +95,18 @@ _RIGIFY_BASE = (
 )
 
 # A generated Rigify rig is driven through its FK controls (the DEF- bones are constrained
-# to ORG- bones that follow the FK or IK chain). The spine is torso (root motion), hips and
-# chest; Rigify spreads them over the spine's bones. Limbs must be switched to FK
+# to ORG- bones that follow the FK or IK chain). The spine: torso takes the root motion,
+# hips and chest the pelvis and chest turns, and the FK spine controls the segments between
+# (with them the trunk line follows ours within 4.6 degrees of its rest angle on the test
+# motion, 9.2 with hips and chest alone; the lower back within 11.7 either way). Limbs must be switched to FK
 # (the "IK_FK" property of upper_arm_parent / thigh_parent set to 1), see blend/retarget.py.
 _RIGIFY_RIG = (
     ("HipCenter", "hips", False),
     ("ShoulderCenter", "chest", False),
+    ("HipCenter", "spine_fk", False),
+    ("Spine", "spine_fk.001", False),
+    ("ShoulderCenter", "spine_fk.002", False),
+    ("ShoulderCenter", "spine_fk.003", False),
     ("ShoulderCenter", "neck", True),
     ("Head", "head", True),
     ("ShoulderCenter", "shoulder.L", False), ("ShoulderCenter", "shoulder.R", False),
