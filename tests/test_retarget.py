@@ -448,3 +448,17 @@ def test_cancelled_retarget_leaves_no_constraint(bpy, source, retarget_mod):
     assert type(raised.value).__name__ == "DepthPoseError"
     _no_constraints_left(bpy, target)
     assert sum(len(pb.constraints) for pb in target.pose.bones) == 0
+
+
+def test_partial_map_without_root(bpy, source, retarget_mod):
+    """Arms only, no root motion: the arms follow, every other bone stays at rest."""
+    target = _mixamo_t_pose(bpy)
+    full = rt.guess_bone_map(target.data.bones.keys())
+    arms = rt.BoneMap(tuple(p for p in full.pairs if "Arm" in p.target), None)
+    retarget_mod.retarget(bpy.context, source, target, arms, 1, N_FRAMES)
+    worst, _ = _check_follow(bpy, source, target, arms)
+    assert worst < ALIGN_BAR_DEG
+    bpy.context.scene.frame_set(5)
+    hips = target.pose.bones["mixamorig:Hips"]
+    assert np.allclose(np.array(hips.matrix), np.array(hips.bone.matrix_local), atol=1e-6)
+    _no_constraints_left(bpy, target)
