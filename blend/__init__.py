@@ -13,7 +13,11 @@ does). Each module imports only the ones above it in this list, never one below:
 * ``rig``: the armature, the skinned body, its weights, poses on the bones;
 * ``actions``: the Action API across Blender versions (shims only);
 * ``keys``: pose keys on the rig, keying fits, baking the posed body;
-* ``scenefile``: headless scene files (the command line's scene.blend).
+* ``scenefile``: headless scene files (the command line's scene.blend);
+* ``reshape``: the rest body as the artist reshaped it (shape keys), and the posed
+  body exported per frame;
+* ``retarget``: the fitted motion baked onto the user's own armature (bone maps,
+  operators, panel).
 
 Operators and panels stay thin on top of these. Blender data: main thread only.
 """

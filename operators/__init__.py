@@ -3,9 +3,9 @@
 ``jobs`` holds the worker-thread/modal machinery the long stages share, ``session``
 the per-scene cache between stages (and its load handler).
 """
-from . import (bake_completed, build_rig, evaluate, export_animation, fit_current_frame,
-               fit_poses, import_capture, inspect_capture, reconstruct_body, reset_settings,
-               session)
+from . import (bake_completed, build_rig, evaluate, export_animation, export_body_sequence,
+               fit_current_frame, fit_poses, import_capture, inspect_capture, reconstruct_body,
+               reset_settings, retarget, session)
 
 _MODULES = (
     session,
@@ -18,6 +18,8 @@ _MODULES = (
     evaluate,
     bake_completed,
     export_animation,
+    export_body_sequence,
+    retarget,
     reset_settings,
 )
 

@@ -2,12 +2,13 @@
 
 To add one: import it and list it in _MODULES; main_panel (the parent) stays first.
 """
-from . import capture_panel, main_panel, stage_panels
+from . import capture_panel, main_panel, retarget_panel, stage_panels
 
 _MODULES = (
     main_panel,
     capture_panel,
     stage_panels,
+    retarget_panel,
 )
 
 

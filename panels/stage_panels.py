@@ -51,7 +51,9 @@ class DEPTHPOSE_PT_rig(DepthPoseStagePanel, bpy.types.Panel):
         col = layout.column(align=True)
         col.prop(s, "weights")
         col.prop(s, "max_influences")
-        layout.operator("depth_pose.build_rig", icon='ARMATURE_DATA')
+        row = layout.row(align=True)
+        row.operator("depth_pose.build_rig", icon='ARMATURE_DATA')
+        row.operator_menu_enum("depth_pose.build_rig", "rest_pose", text="Rest Pose")
         op = layout.operator("depth_pose.build_rig", text="Build Rig from Selected Mesh",
                              icon='OUTLINER_OB_MESH')
         op.selected_mesh = True
@@ -127,7 +129,10 @@ class DEPTHPOSE_PT_output(DepthPoseStagePanel, bpy.types.Panel):
         if s.export_format == 'BVH':
             col.prop(s, "bvh_y_up")
         col.prop(s, "export_path", text="")
-        layout.operator("depth_pose.export_animation", icon='EXPORT')
+        row = layout.row(align=True)
+        row.operator("depth_pose.export_animation", icon='EXPORT')
+        row.operator_menu_enum("depth_pose.export_animation", "target_app", text="For")
+        layout.operator("depth_pose.export_body_sequence", icon='MESH_DATA')
 
 
 classes = (DEPTHPOSE_PT_body, DEPTHPOSE_PT_rig, DEPTHPOSE_PT_fit, DEPTHPOSE_PT_output)
