@@ -138,10 +138,10 @@ def _cmd_fit(args) -> int:
                           rig_dir=args.rig, resume=args.resume)
     for message in report.messages:
         print(f"{PROG}: note: {message}")
-    print(f"{PROG}: fitted {report.fitted} of {report.frames} frames, mean RMSE "
+    print(f"{PROG}: fitted {report.fitted} of {len(report.frames)} frames, mean RMSE "
           f"{1000 * report.mean_rmse:.1f} mm, {report.seconds:.1f} s; results in {args.out}")
     if report.failed:
-        failed = [k for k, fit in enumerate(report.fits) if fit is None]
+        failed = [k for k, fit in zip(report.frames, report.fits) if fit is None]
         shown = ", ".join(str(k) for k in failed[:10]) + (" ..." if len(failed) > 10 else "")
         print(f"{PROG}: {report.failed} pose frame(s) failed ({shown}): their entries in "
               f"{args.out / 'results.json'} say why", file=sys.stderr)
@@ -704,11 +704,12 @@ def _cmd_import(args) -> int:
     t0 = time.perf_counter()
     last = [0.0]
 
-    def progress(message: str) -> None:
+    def progress(fraction: float, message: str) -> bool:
         now = time.perf_counter()
         if not args.quiet and now - last[0] > 1.0:
             print(f"{PROG}: {message}", flush=True)
             last[0] = now
+        return False
     rep = import_source(args.source, args.out, turntable=args.turntable, sensor=args.sensor,
                         skeleton=args.skeleton, depth_scale=args.depth_scale,
                         overwrite=args.overwrite, progress=progress)

@@ -175,7 +175,8 @@ def _worker_init() -> None:
 
 def run_job(job: CaptureJob, settings, overwrite: bool = False) -> BatchRow:
     """Fit one capture; never raises for a problem of the capture (its row says why)."""
-    from .pipeline import Cancelled, run_pipeline
+    from .errors import Cancelled
+    from .pipeline import run_pipeline
     from .results import RESULTS_JSON, read_results
 
     t0 = time.perf_counter()

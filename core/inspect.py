@@ -16,7 +16,7 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable, Iterator
+from typing import Iterator
 
 import numpy as np
 from scipy import ndimage
@@ -27,6 +27,7 @@ from .clean import (Background, CleanFrame, CleanSettings, NoPersonError, back_p
                     clean_frame, fit_background, is_plausible_person, noise_of, person_candidates,
                     plane_band, range_cut, skeleton_up)
 from .errors import DepthPoseError
+from .progress import Progress
 
 
 @dataclass(frozen=True, eq=False)
@@ -460,7 +461,7 @@ class InspectReport:
 
 def inspect_capture(capture_dir: Path, out_dir: Path | None = None,
                     sequences=("turntable", "poses"), results_dir: Path | None = None,
-                    progress: Callable[[float, str], bool] | None = None) -> InspectReport:
+                    progress: Progress | None = None) -> InspectReport:
     """Write OUT/<sequence>_XXXX.png per frame and OUT/contact_sheet_<sequence>.png
     (OUT: CAPTURE/inspect by default). results_dir: a fit of this capture (its fitted
     joints are the hint for pose frames without a tracker, as in the fit)."""

@@ -3,8 +3,8 @@
 A :class:`Job` runs ``fn(*args, progress=callback)`` in a daemon thread. The core's
 progress convention is ``progress(fraction, message) -> bool`` (True = cancel); the
 job's callback records the latest fraction and message, and returns True once
-:meth:`Job.cancel` was called, so the core stops at its next step (raising its
-``Cancelled``). The worker never touches bpy; the main thread calls :meth:`Job.poll`
+:meth:`Job.cancel` was called, so the core stops at its next step (raising
+``core.errors.Cancelled``). The worker never touches bpy; the main thread calls :meth:`Job.poll`
 from a modal timer and, when it returns True, reads ``result`` or ``error`` and
 writes Blender data itself.
 
@@ -15,6 +15,8 @@ from __future__ import annotations
 import queue
 import threading
 from typing import Any, Callable
+
+from .progress import Progress, no_progress
 
 
 class Job:
@@ -59,7 +61,7 @@ class Job:
         return self
 
     def cancel(self) -> None:
-        """Ask the work to stop at its next progress call (it raises its Cancelled)."""
+        """Ask the work to stop at its next progress call (it raises core.errors.Cancelled)."""
         self._cancel.set()
 
     @property
@@ -94,7 +96,7 @@ class Job:
         return self.poll()
 
 
-def run_sync(fn: Callable[..., Any], *args, progress: Callable[[float, str], bool] | None = None,
+def run_sync(fn: Callable[..., Any], *args, progress: Progress | None = None,
              **kwargs) -> Any:
     """Call ``fn`` the same way a Job would, in this thread (background mode)."""
-    return fn(*args, progress=progress or (lambda fraction, message: False), **kwargs)
+    return fn(*args, progress=progress or no_progress, **kwargs)

@@ -1,33 +1,41 @@
-"""End to end: capture folder -> complete body -> rig -> a fitted pose per frame.
+"""The one orchestration layer: capture folder -> complete body -> rig -> a fitted pose
+per frame.
 
-``run_pipeline`` is what ``fit CAPTURE --out OUT`` (python -m and blender -c) and the
-Blender operators call. It writes the results folder as it goes (results.json stays
-whole after every frame), goes on with the next frame when one fails (its entry gets
-``"error"``), reports progress through ``progress(fraction, message) -> bool`` and
-stops cleanly when that returns True (cancel).
+Three stage functions, each usable alone, and :func:`run_pipeline` running them in a row:
+
+    reconstruct(capture)               -> core.reconstruct.BodyReconstruction
+    make_rig(vertices, faces, capture) -> RigBuild     (make_rig_from_mesh: any body mesh)
+    fit_poses(capture, rig, settings)  -> PipelineReport
+
+The Blender operators call the stages one at a time (an artist looks at, and may edit,
+the body and the rig before fitting); ``fit CAPTURE --out OUT`` (python -m and
+blender -c) and ``batch`` call :func:`run_pipeline`, which writes the results folder as
+it goes (results.json stays whole after every frame), goes on with the next frame when
+one fails (its entry gets ``"error"``) and can resume an interrupted run. Every stage
+takes plain arrays and settings, reports progress as ``progress(fraction, message) ->
+bool`` (core/progress.py; True stops it with core.errors.Cancelled) and runs in a
+worker thread (core/jobs.py) or synchronously alike. No bpy.
 """
 from __future__ import annotations
 
 import json
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
 
 from . import skeleton as sk
 from .capture import Capture, FrameFiles, open_capture
-from .errors import DepthPoseError
+from .errors import Cancelled, DepthPoseError
 from .fit import FitModel, FitSettings, FrameFit, fit_frame, voxel_sample
 from .initial import choose_start
+from .progress import Progress, step, sub_progress
 from .results import FitState, FrameResult, ResultsFolder
 
-Progress = Callable[[float, str], bool]
-
-
-class Cancelled(DepthPoseError):
-    """The user cancelled the run; what was done so far is written."""
+__all__ = ["Cancelled", "PipelineSettings", "PipelineReport", "RigBuild", "reconstruct",
+           "capture_floor", "standard_pose_tracker", "make_rig", "make_rig_from_mesh",
+           "fit_poses", "run_pipeline", "fit_sequence", "pose_background", "load_rig"]
 
 
 @dataclass(frozen=True)
@@ -41,31 +49,186 @@ class PipelineSettings:
     write_completed: bool = True
 
 
+#: The parts of run_pipeline's progress bar (fractions of the whole): reconstruction,
+#: then the rig, then the fit gets the rest; with a rig folder, reading it takes the
+#: first LOAD_RIG_SHARE. They place the bar only (the split the pipeline always used,
+#: not a measurement; the fit's own messages give the time left).
+RECONSTRUCT_SHARE = 0.4
+RIG_SHARE = 0.1
+LOAD_RIG_SHARE = 0.05
+
+
 @dataclass(frozen=True)
 class PipelineReport:
-    """What a run did: counts, mean RMSE (m), seconds, messages for the user, and what
-    it made: the rig, one FrameFit (or None) per pose frame, the floor plane (4,) in
-    camera space (n . x + d = 0, n up) or None."""
+    """What fitting pose frames did (``fit_poses``, ``run_pipeline``).
 
-    frames: int
-    fitted: int
-    failed: int
-    mean_rmse: float
-    seconds: float
+    frames: the capture's frame numbers fitted, in order; fits: one FrameFit, or None
+    (failed), per entry of ``frames``; floor_plane (4,) camera space (n . x + d = 0,
+    n up) or None; out_dir: the results folder written (or None); seconds: the whole
+    call; messages: for the user; rig: the rig fitted."""
+
+    frames: tuple[int, ...]
+    fits: tuple
+    floor_plane: np.ndarray | None = None
+    out_dir: Path | None = None
+    seconds: float = 0.0
     messages: tuple[str, ...] = ()
     rig: object = None
-    fits: tuple = ()
-    floor_plane: np.ndarray | None = None
+
+    @property
+    def fitted(self) -> int:
+        return sum(f is not None for f in self.fits)
+
+    @property
+    def failed(self) -> int:
+        return len(self.fits) - self.fitted
+
+    @property
+    def mean_rmse(self) -> float:
+        """Mean RMSE (m) over the fitted frames (NaN if none)."""
+        values = [f.rmse for f in self.fits if f is not None]
+        return float(np.mean(values)) if values else float("nan")
 
 
-def _stage(progress: Progress | None, start: float, end: float):
-    """A progress callback for a sub-stage mapped onto [start, end] of the whole."""
-    def report(fraction: float, message: str) -> bool:
-        if progress is None:
-            return False
-        return bool(progress(start + (end - start) * min(max(fraction, 0.0), 1.0), message))
-    return report
+@dataclass(frozen=True)
+class RigBuild:
+    """A rig made from a body (``make_rig``, ``make_rig_from_mesh``): the rig, what the
+    user should know about how it was built, and the seconds it took."""
 
+    rig: object
+    messages: tuple[str, ...]
+    seconds: float
+
+
+def _opened(capture: Path | Capture, **kwargs) -> Capture:
+    """A capture folder opened (open_capture with ``kwargs``), or the Capture given."""
+    return capture if isinstance(capture, Capture) else open_capture(capture, **kwargs)
+
+
+# ---- 1. the complete body ------------------------------------------------------------
+
+def reconstruct(capture: Path | Capture, settings=None, progress: Progress | None = None):
+    """The complete body of a capture's turntable (a folder or an opened Capture):
+    ``core.reconstruct.BodyReconstruction`` (vertices (V, 3) m in the camera space of
+    turntable frame 0, faces, report, floor). settings: ReconstructSettings or None."""
+    from .reconstruct import ReconstructSettings, reconstruct_body
+
+    capture = _opened(capture, require_poses=False)
+    return reconstruct_body(capture, settings or ReconstructSettings(), progress=progress)
+
+
+def capture_floor(capture: Capture) -> np.ndarray | None:
+    """The floor plane (4,) camera space of a capture's static camera, from its pose
+    frames (else its first turntable frames), or None when no floor is seen."""
+    floor = pose_background(capture).floor_plane if capture.poses else None
+    if floor is None and capture.turntable:
+        floor = pose_background(replace(capture, poses=capture.turntable)).floor_plane
+    return floor
+
+
+# ---- 2. the rig ------------------------------------------------------------------------
+
+def standard_pose_tracker(capture: Path | Capture) -> tuple[np.ndarray | None, str | None]:
+    """The turntable's first tracker skeleton (18, 3) m (NaN = absent) or None, and a
+    note for the user when there is none (the joints are then placed from the body's
+    shape alone). capture: a folder or an opened Capture."""
+    alone = "joints placed from the body's shape alone"
+    try:
+        capture = _opened(capture, require_poses=False)
+    except DepthPoseError as exc:
+        return None, f"{exc}; {alone}"
+    if not capture.turntable or capture.turntable[0].skeleton is None:
+        return None, f"no turntable/skeleton_0000.json: {alone}"
+    try:
+        return capture.skeleton(capture.turntable[0]).joints, None
+    except DepthPoseError as exc:
+        return None, f"{exc}; {alone}"
+
+
+def make_rig(vertices: np.ndarray, faces: np.ndarray, capture_dir: Path | Capture | None = None,
+             weights: str = "bone_heat", max_influences: int = 4,
+             progress: Progress | None = None) -> RigBuild:
+    """Embed the 18 joints in the body (V, 3) m / faces (F, 3) and weight it.
+
+    capture_dir: the capture (folder or Capture) whose turntable tracker skeleton
+    orients the embedding (None: the body's shape alone).
+    """
+    from .rig import build_rig
+
+    t0 = time.perf_counter()
+    tracker, note = (None, None) if capture_dir is None else standard_pose_tracker(capture_dir)
+    step(progress, 0.05, "embedding the skeleton and computing weights",
+         "cancelled before the rig was built")
+    rig = build_rig(vertices, faces, tracker, weights=weights, max_influences=max_influences)
+    step(progress, 1.0, "rig built", "cancelled after the rig was built")
+    return RigBuild(rig=rig, messages=((note,) if note else ()) + tuple(rig.notes),
+                    seconds=time.perf_counter() - t0)
+
+
+def make_rig_from_mesh(vertices: np.ndarray, faces: np.ndarray, up: np.ndarray,
+                       front: np.ndarray, weights: str = "bone_heat", max_influences: int = 4,
+                       progress: Progress | None = None) -> tuple[RigBuild, np.ndarray]:
+    """A rig from any body mesh (V, 3) m / faces (F, 3) in its own frame, where the
+    subject's head points along ``up`` and the subject faces ``front`` (3,): welded,
+    decimated and rigged as ``rig MESH`` does (core.rigfolder), then turned to face the
+    camera as the fit expects. Returns the build (its rig in that camera frame) and the
+    (4, 4) transform from the mesh's frame to the rig's."""
+    from .rigfolder import BodyMesh, canonical_rig, rig_from_mesh
+
+    t0 = time.perf_counter()
+    step(progress, 0.05, "embedding the skeleton in the mesh and computing weights",
+         "cancelled before the rig was built")
+    body = BodyMesh(np.asarray(vertices, np.float64), np.asarray(faces, np.int64), 1.0)
+    rig = rig_from_mesh(body, up, front, weights, max_influences)
+    turned, to_rig = canonical_rig(rig, rig.up, rig.front)
+    step(progress, 1.0, "rig built", "cancelled after the rig was built")
+    return RigBuild(rig=turned, messages=tuple(rig.notes),
+                    seconds=time.perf_counter() - t0), to_rig
+
+
+# ---- 3. the poses ----------------------------------------------------------------------
+
+def fit_poses(capture_dir: Path | Capture, rig, settings: PipelineSettings | None = None,
+              frames: list[int] | None = None, out_dir: Path | None = None,
+              overwrite: bool = False, progress: Progress | None = None, *,
+              results: ResultsFolder | None = None, state: FitState | None = None,
+              done: dict | None = None) -> PipelineReport:
+    """Fit the rig to the capture's pose frames (all, or the frame numbers ``frames``).
+
+    out_dir: results folder (CAPTURE_FORMAT.md) to write: results.json, model.ply and
+    completed/. Fitting all frames starts it afresh (``overwrite`` as ResultsFolder);
+    fitting some frames keeps the other frames' entries of an existing results.json.
+    results, state, done: an open results folder (its model written) to add the frames
+    to instead of ``out_dir``, its fit_state.json and the frames fitted already (see
+    :func:`fit_sequence`); what run_pipeline passes.
+    """
+    t0 = time.perf_counter()
+    settings = settings or PipelineSettings()
+    capture = _opened(capture_dir)
+    if frames is None:
+        chosen = capture.poses
+    else:
+        by_index = {f.index: f for f in capture.poses}
+        missing = [k for k in frames if k not in by_index]
+        if missing:
+            raise DepthPoseError(f"{capture.root / 'poses'}: no pose frame {missing[0]} (the "
+                                 f"capture has frames 0-{len(capture.poses) - 1})")
+        chosen = tuple(by_index[k] for k in frames)
+    if results is None and out_dir is not None:
+        results = (ResultsFolder(out_dir, overwrite=overwrite) if frames is None
+                   else ResultsFolder.reopen(out_dir))
+        write_model(results, rig, source=str(Path(capture.root).resolve()))
+    messages: list[str] = []
+    background = pose_background(capture, messages)
+    fits = fit_sequence(replace(capture, poses=chosen), rig, background, settings, results,
+                        progress=progress, state=state, done=done)
+    return PipelineReport(frames=tuple(f.index for f in chosen), fits=tuple(fits),
+                          floor_plane=background.floor_plane,
+                          out_dir=None if results is None else Path(results.root),
+                          seconds=time.perf_counter() - t0, messages=tuple(messages), rig=rig)
+
+
+# ---- all three in a row ------------------------------------------------------------------
 
 def run_pipeline(capture_dir: Path, out_dir: Path, settings: PipelineSettings = PipelineSettings(),
                  overwrite: bool = False, progress: Progress | None = None,
@@ -81,48 +244,36 @@ def run_pipeline(capture_dir: Path, out_dir: Path, settings: PipelineSettings = 
     t0 = time.perf_counter()
     messages: list[str] = []
     if resume and _has_started_run(out_dir):
-        return _resume(capture_dir, out_dir, settings, progress, messages, t0)
-    capture = open_capture(capture_dir, require_turntable=rig_dir is None, check_headers="any")
-    if rig_dir is not None:
-        if Path(rig_dir).resolve() == Path(out_dir).resolve():
-            raise DepthPoseError(f"{out_dir}: is the rig folder itself; choose another --out "
-                                 "so the rig is kept as it is")
-        rig = load_rig(rig_dir, settings, messages)
-        results = ResultsFolder(out_dir, overwrite=overwrite)
-        fit_start = 0.05
+        run = _resume(capture_dir, out_dir, settings, progress, messages)
     else:
-        from .reconstruct import reconstruct_body
-        from .rig import build_rig
-
-        results = ResultsFolder(out_dir, overwrite=overwrite)
-        body = reconstruct_body(capture, progress=_stage(progress, 0.0, 0.4))
-        messages += list(getattr(body, "messages", ()))
-        write_reconstruction_report(results.root, body, capture)
-        tracker = _standard_pose_skeleton(capture, messages)
-        if _stage(progress, 0.4, 0.5)(0.0, "building the rig"):
-            raise Cancelled("cancelled before the rig was built")
-        rig = build_rig(body.vertices, body.faces, tracker, weights=settings.weights,
-                        max_influences=settings.max_influences)
-        messages += list(getattr(rig, "notes", ()))
-        fit_start = 0.5
-    write_model(results, rig, source=str(Path(rig_dir).resolve()) if rig_dir is not None
-                else str(Path(capture_dir).resolve()))
-    state = FitState(results.root, run_settings(settings, capture_dir))
-    state.write()
-
-    background = pose_background(capture, messages)
-    fits = fit_sequence(capture, rig, background, settings, results,
-                        progress=_stage(progress, fit_start, 1.0), state=state)
-    return _report(capture, rig, fits, background, messages, t0)
-
-
-def _report(capture, rig, fits, background, messages, t0) -> "PipelineReport":
-    fitted = [f for f in fits if f is not None]
-    rmse = float(np.mean([f.rmse for f in fitted])) if fitted else float("nan")
-    return PipelineReport(frames=len(capture.poses), fitted=len(fitted),
-                          failed=len(capture.poses) - len(fitted), mean_rmse=rmse,
-                          seconds=time.perf_counter() - t0, messages=tuple(messages),
-                          rig=rig, fits=tuple(fits), floor_plane=background.floor_plane)
+        capture = open_capture(capture_dir, require_turntable=rig_dir is None,
+                               check_headers="any")
+        if rig_dir is not None:
+            if Path(rig_dir).resolve() == Path(out_dir).resolve():
+                raise DepthPoseError(f"{out_dir}: is the rig folder itself; choose another "
+                                     "--out so the rig is kept as it is")
+            rig = load_rig(rig_dir, settings, messages)
+            results = ResultsFolder(out_dir, overwrite=overwrite)
+            fit_start = LOAD_RIG_SHARE
+        else:
+            results = ResultsFolder(out_dir, overwrite=overwrite)   # refused before any work
+            body = reconstruct(capture, progress=sub_progress(progress, 0.0, RECONSTRUCT_SHARE))
+            messages += list(body.messages)
+            write_reconstruction_report(results.root, body, capture)
+            fit_start = RECONSTRUCT_SHARE + RIG_SHARE
+            built = make_rig(body.vertices, body.faces, capture, weights=settings.weights,
+                             max_influences=settings.max_influences,
+                             progress=sub_progress(progress, RECONSTRUCT_SHARE, fit_start))
+            rig = built.rig
+            messages += list(built.messages)
+        write_model(results, rig, source=str(Path(rig_dir if rig_dir is not None
+                                                  else capture_dir).resolve()))
+        state = FitState(results.root, run_settings(settings, capture_dir))
+        state.write()
+        run = fit_poses(capture, rig, settings, results=results, state=state,
+                        progress=sub_progress(progress, fit_start, 1.0))
+    return replace(run, seconds=time.perf_counter() - t0,
+                   messages=tuple(messages) + run.messages)
 
 
 def run_settings(settings: PipelineSettings, capture_dir: Path) -> dict:
@@ -141,7 +292,7 @@ def _has_started_run(out_dir: Path) -> bool:
     return (Path(out_dir) / RESULTS_JSON).is_file() or (Path(out_dir) / FIT_STATE_JSON).is_file()
 
 
-def _resume(capture_dir, out_dir, settings, progress, messages, t0) -> "PipelineReport":
+def _resume(capture_dir, out_dir, settings, progress, messages) -> PipelineReport:
     """Continue an interrupted run in OUT (see run_pipeline)."""
     from .results import FIT_STATE_JSON, MODEL_PLY, RESULTS_JSON, RIG_JSON, WEIGHTS_NPZ
     from .rigfolder import read_rig_folder
@@ -168,10 +319,8 @@ def _resume(capture_dir, out_dir, settings, progress, messages, t0) -> "Pipeline
             if f.error is None and f.joints is not None and f.frame in state.poses}
     messages.append(f"resumed {out_dir}: {len(done)} of {len(capture.poses)} frames were "
                     "fitted already")
-    background = pose_background(capture, messages)
-    fits = fit_sequence(capture, rig, background, settings, results,
-                        progress=progress, state=state, done=done)
-    return _report(capture, rig, fits, background, messages, t0)
+    return fit_poses(capture, rig, settings, results=results, state=state, done=done,
+                     progress=progress)
 
 
 def load_rig(rig_dir: Path, settings: PipelineSettings = PipelineSettings(),
@@ -241,20 +390,6 @@ def pose_background(capture: Capture, messages: list[str] | None = None, count: 
     return fit_background(depths, capture.intrinsics, up=up)
 
 
-def _standard_pose_skeleton(capture: Capture, messages: list[str]) -> np.ndarray | None:
-    """The turntable's first tracker skeleton (18, 3) m, or None (embed from geometry)."""
-    first = capture.turntable[0]
-    if first.skeleton is None:
-        messages.append("no turntable/skeleton_0000.json: joints placed from the body's shape alone")
-        return None
-    try:
-        skel = capture.skeleton(first)
-    except DepthPoseError as exc:
-        messages.append(f"{exc}; joints placed from the body's shape alone")
-        return None
-    return skel.joints
-
-
 def fit_sequence(capture: Capture, rig, background, settings: PipelineSettings,
                  results: ResultsFolder | None = None, progress: Progress | None = None,
                  state: "FitState | None" = None, done: dict | None = None
@@ -283,8 +418,8 @@ def fit_sequence(capture: Capture, rig, background, settings: PipelineSettings,
     for k, frame in enumerate(capture.poses):
         eta = "" if k == 0 else \
             f", ~{(time.perf_counter() - started) / k * (n - k):.0f} s left"
-        if progress is not None and progress(k / max(n, 1), f"fitting frame {k + 1} of {n}{eta}"):
-            raise Cancelled(f"cancelled after {k} of {n} frames")
+        step(progress, k / max(n, 1), f"fitting frame {k + 1} of {n}{eta}",
+             f"cancelled after {k} of {n} frames")
         t0 = time.perf_counter()
         depth_rel = capture.relative(frame.depth)
         if done and frame.index in done and settings.smooth <= 0:

@@ -37,13 +37,8 @@ import numpy as np
 from .capture import Capture, Intrinsics
 from .clean import (Background, CleanFrame, CleanSettings, NoPersonError, clean_frame,
                     curvature_sample, fit_background, skeleton_up)
-from .errors import DepthPoseError
-
-Progress = Callable[[float, str], bool]
-
-
-class Cancelled(DepthPoseError):
-    """The progress callback asked to stop; nothing has been written."""
+from .errors import Cancelled, DepthPoseError
+from .progress import Progress
 
 
 @dataclass(frozen=True)

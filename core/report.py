@@ -26,13 +26,13 @@ import json
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
 
 from . import draw
 from . import skeleton as sk
 from .errors import DepthPoseError
+from .progress import Progress
 from .results import COMPLETED_DIR, MODEL_PLY, RESULTS_JSON, RIG_JSON, read_mesh_ply, read_results
 
 REPORT_DIR = "report"
@@ -611,7 +611,7 @@ class ReportFiles:
 
 def write_report(out_dir: Path, truth_dir: Path | None = None, capture_dir: Path | None = None,
                  report_dir: Path | None = None, plots: str = "auto", overlays: bool = True,
-                 progress: Callable[[float, str], bool] | None = None) -> ReportFiles:
+                 progress: Progress | None = None) -> ReportFiles:
     """Evaluate OUT and write OUT/report/ (or report_dir): report.md, report.csv,
     rmse_per_pose.png, joint_error.png (with truth), energy.png, frames/pose_XXXX.png,
     contact_sheet.png, summary.png. plots: "auto" (matplotlib if importable, else

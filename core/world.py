@@ -39,6 +39,17 @@ def camera_to_world(floor: tuple[np.ndarray, float] | None = None) -> np.ndarray
     return m
 
 
+def floor_transform(floor) -> np.ndarray:
+    """(4, 4) camera-to-world transform (:func:`camera_to_world`) for a floor plane (4,)
+    camera space (n . x + d = 0, n up, as ``Background.floor_plane`` and
+    ``BodyReconstruction.floor`` give it) or None (no floor seen). The one placement of
+    everything a capture shows: the scan, the rig, the fitted frames and the depth clouds."""
+    if floor is None:
+        return camera_to_world()
+    floor = np.asarray(floor, dtype=np.float64)
+    return camera_to_world((floor[:3], float(floor[3])))
+
+
 def apply(transform: np.ndarray, points: np.ndarray) -> np.ndarray:
     """Apply a (4, 4) rigid transform to points (..., 3)."""
     return np.asarray(points) @ transform[:3, :3].T + transform[:3, 3]

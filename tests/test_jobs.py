@@ -9,7 +9,7 @@ import pytest
 
 from depth_pose.core.errors import DepthPoseError
 from depth_pose.core.jobs import Job, run_sync
-from depth_pose.core.pipeline import Cancelled
+from depth_pose.core.errors import Cancelled
 
 
 def _count(n, step=0.0, progress=None):

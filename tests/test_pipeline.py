@@ -18,6 +18,7 @@ from conftest import LIBRARY_POSES
 from depth_pose import cli
 from depth_pose.core import pipeline
 from depth_pose.core import skeleton as sk
+from depth_pose.core.errors import Cancelled
 from depth_pose.core.results import read_mesh_ply
 
 FRAME_KEYS = {"frame", "depth", "joints", "init_joints", "rmse_init_m", "rmse_m", "iterations",
@@ -237,7 +238,7 @@ def test_cancel_stops_between_frames_and_keeps_what_was_done(fitted, library_cap
         calls.append(message)
         return len(calls) > 2              # cancel before the third frame
 
-    with pytest.raises(pipeline.Cancelled, match="after 2 of"):
+    with pytest.raises(Cancelled, match="after 2 of"):
         pipeline.fit_sequence(capture, report.rig, pipeline.pose_background(capture),
                               pipeline.PipelineSettings(), results, progress)
     assert [f.frame for f in read_results(tmp_path / "out").frames] == [0, 1]
@@ -273,7 +274,7 @@ def test_fit_with_a_saved_rig_needs_no_turntable(fitted, refit_with_rig, library
     both ways on this capture (the rig is turned to face the camera, so the starts and
     the prior see it slightly differently: per frame within a few mm)."""
     first, again = fitted[1], refit_with_rig[1]
-    assert again.fitted == again.frames == LIBRARY_POSES
+    assert again.fitted == len(again.frames) == LIBRARY_POSES
     assert len(again.rig.rest_vertices) == len(first.rig.rest_vertices)
     assert any("fitted with the rig in" in m for m in again.messages)
     np.testing.assert_allclose(sk.bone_lengths(again.rig.rest_joints),

@@ -18,7 +18,7 @@ from depth_pose.cli import main
 from depth_pose.core import reconstruct as R
 from depth_pose.core import synth
 from depth_pose.core.capture import open_capture, write_depth_png, write_intrinsics
-from depth_pose.core.errors import DepthPoseError
+from depth_pose.core.errors import Cancelled, DepthPoseError
 from depth_pose.core.results import read_mesh_ply
 
 FRAMES = 30
@@ -94,7 +94,7 @@ def test_progress_and_cancel(turn, body):
     assert fractions[0] == 0.0 and fractions[-1] == 1.0
     assert all(b >= a for a, b in zip(fractions, fractions[1:]))
     assert all(isinstance(m, str) and m for _, m in calls)
-    with pytest.raises(R.Cancelled):
+    with pytest.raises(Cancelled):
         R.reconstruct_body(capture, progress=lambda f, m: f > 0.1)
 
 

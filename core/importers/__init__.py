@@ -14,13 +14,13 @@ import os
 import shutil
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
 
 from ..capture import (POSES, TURNTABLE, Intrinsics, _write_json_atomic, read_skeleton,
                        write_depth_png, write_intrinsics, write_skeleton)
 from ..errors import DepthPoseError
+from ..progress import Progress, step, sub_progress
 from .sources import Source, detect, open_source
 
 __all__ = ["ImportReport", "import_source", "detect"]
@@ -47,13 +47,15 @@ def _same_camera(a: Intrinsics, b: Intrinsics) -> bool:
 def import_source(source: Path, out: Path, *, turntable: Path | None = None,
                   sensor: str | None = None, skeleton: Path | None = None,
                   depth_scale: float | None = None, overwrite: bool = False,
-                  progress: Callable[[str], None] | None = None) -> ImportReport:
+                  progress: Progress | None = None) -> ImportReport:
     """Convert ``source`` (and ``turntable``) into a capture folder ``out``.
 
     ``source`` becomes poses/; a folder holding turntable/ and poses/ gives both. A
     ``turntable`` source becomes turntable/. ``skeleton``: tracker skeletons of the
     poses/ frames (a file or folder). Bad frames are skipped and listed in the report;
-    nothing is written over an existing ``out`` without ``overwrite``.
+    nothing is written over an existing ``out`` without ``overwrite``. progress: as
+    core/progress.py (the fraction counts sequences: a source's length is not known
+    before it is read); cancelling raises Cancelled and writes nothing.
     """
     source, out = Path(source), Path(out)
     plan: list[tuple[str, Path]] = []
@@ -92,10 +94,11 @@ def import_source(source: Path, out: Path, *, turntable: Path | None = None,
     report = ImportReport(out=out, intrinsics=intr)
     try:
         tmp.mkdir(parents=True)
-        for name, src in sources:
+        for k, (name, src) in enumerate(sources):
             report.kinds[name] = src.kind
             skel = skeleton if name == POSES else None
-            _write_sequence(tmp / name, src, intr, skel, report, progress)
+            _write_sequence(tmp / name, src, intr, skel, report,
+                            sub_progress(progress, k / len(sources), (k + 1) / len(sources)))
             report.notes += [f"{name}: {n}" for n in src.notes]
         if not any(report.frames.values()):
             raise DepthPoseError(f"{source}: no frame could be converted ("
@@ -170,7 +173,7 @@ def _write_sequence(folder: Path, src: Source, intr: Intrinsics, skeleton: Path 
             write_skeleton(folder / f"skeleton_{index:04d}.json", joints)
             n_skel += 1
         index += 1
-        if progress:
-            progress(f"{folder.name}: frame {index} ({label})")
+        step(progress, 0.0, f"{folder.name}: frame {index} ({label})",
+             f"import cancelled at {folder.name} frame {index}; nothing was written")
     report.frames[folder.name] = index
     report.skeletons[folder.name] = n_skel
