@@ -100,7 +100,7 @@ def ensure_capture(cache: Path, name: str, turntable: int, poses: int) -> Path:
 def true_rig(truth, target_vertices: int = 10000):
     """The true rest mesh decimated to ~target_vertices, true joints, bone-heat weights."""
     from depth_pose.core import skinning
-    from depth_pose.core.reconstruct import finish_mesh
+    from depth_pose.core.geometry import finish_mesh
     from depth_pose.core.rig import Rig
 
     v, f = finish_mesh(truth.rest_vertices, truth.faces, target_vertices)

@@ -36,7 +36,7 @@ from depth_pose.core import synth
 from depth_pose.core.capture import open_capture
 from depth_pose.core.errors import DepthPoseError
 from depth_pose.core.pipeline import PipelineSettings, run_pipeline
-from depth_pose.core.reconstruct import chamfer_distance
+from depth_pose.core.geometry import chamfer_distance
 from depth_pose.core.results import read_results
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -114,7 +114,7 @@ def run_one(body_path: Path, room: str, args) -> dict:
     ch = chamfer_distance(rig.rest_vertices, rig.faces, truth.rest_vertices, truth.faces,
                           n=30000)
     row["chamfer_mm"] = 1000 * ch["chamfer"]
-    from depth_pose.core.reconstruct import mesh_checks
+    from depth_pose.core.geometry import mesh_checks
     row["watertight"] = mesh_checks(rig.rest_vertices, rig.faces)["watertight"]
     results = read_results(out)
     fit, trk, better, errors = [], [], [], []

@@ -35,6 +35,7 @@ def capture_for(work: Path, build: str, frames: int, seed: int) -> Path:
 
 
 def run(path: Path, settings, label: str) -> dict:
+    from depth_pose.core import geometry as G
     from depth_pose.core import reconstruct as R
     from depth_pose.core import synth
     from depth_pose.core.capture import open_capture
@@ -44,7 +45,7 @@ def run(path: Path, settings, label: str) -> dict:
     body = R.reconstruct_body(capture, settings)
     wall, cpu = time.perf_counter() - t0, time.process_time() - c0
     truth = synth.read_truth(path)
-    d = R.chamfer_distance(body.vertices, body.faces, truth.rest_vertices, truth.faces, n=50000)
+    d = G.chamfer_distance(body.vertices, body.faces, truth.rest_vertices, truth.faces, n=50000)
     rep = body.report
     used = len(rep.frames_used)
     s = rep.seconds

@@ -39,11 +39,12 @@ def proxy_reconstruction(vertices: np.ndarray, faces: np.ndarray, points: int = 
     ``points`` samples of the surface with their normals and ``noise`` m of Gaussian
     noise, none on the soles (a camera never sees them; the floor is y = 0, camera
     space, up -y), closed by reconstruct.close_surface (sole points on the floor,
-    screened Poisson at ``depth``) and decimated by reconstruct.finish_mesh.
+    screened Poisson at ``depth``) and decimated by geometry.finish_mesh.
     vertices (V, 3) m, faces (F, 3). Returns vertices (V', 3), faces (F', 3)."""
     import open3d as o3d
 
     from . import reconstruct as rc
+    from .geometry import finish_mesh
 
     m = o3d.geometry.TriangleMesh(o3d.utility.Vector3dVector(np.asarray(vertices, float)),
                                   o3d.utility.Vector3iVector(np.asarray(faces, np.int32)))
@@ -55,5 +56,5 @@ def proxy_reconstruction(vertices: np.ndarray, faces: np.ndarray, points: int = 
     floor = np.array([0.0, -1.0, 0.0, 0.0])
     seen = p @ floor[:3] + floor[3] > 0.002
     v, f = rc.close_surface(p[seen], n[seen], floor, rc.ReconstructSettings(poisson_depth=depth))
-    v, f = rc.finish_mesh(v, f, target_vertices)
+    v, f = finish_mesh(v, f, target_vertices)
     return v, f.astype(np.int64)

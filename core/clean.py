@@ -176,6 +176,39 @@ class Background:
 
 NO_BACKGROUND = Background(np.zeros((0, 4)))
 
+# ---- fixed constants of the plane search (fit_background); the tunable ones are in
+# CleanSettings. Named so each says why it has its value; none was re-fitted.
+
+#: RANSAC (open3d segment_plane): hypotheses from RANSAC_SAMPLE points (the fewest that
+#: fix a plane), at most RANSAC_ITERATIONS of them, stopping early once a plane has been
+#: found with RANSAC_CONFIDENCE (open3d's default is 0.99999999).
+#: With inliers a share w of the points left, n tries all miss the plane with
+#: probability (1 - w^3)^n: 300 tries find a plane holding 29% or more of what is left
+#: (the planes are taken largest first) with probability 99.9%.
+RANSAC_SAMPLE = 3
+RANSAC_ITERATIONS = 300
+RANSAC_CONFIDENCE = 0.999
+#: Planes are looked for while at least this many sampled points are left (and the
+#: min_plane_fraction of them): fewer cannot hold a wall's sheet (a 3-pixel stride).
+MIN_PLANE_POINTS = 100
+#: A plane's inliers form connected pieces in the image; pieces of at least
+#: PLANE_PIECE_SHARE of the largest piece, and PLANE_PIECE_PIXELS sampled pixels, are
+#: the plane (a wall behind a person splits into a few big pieces; a plane through
+#: several people's backs is many small ones).
+PLANE_PIECE_SHARE = 0.2
+PLANE_PIECE_PIXELS = 30
+#: The largest piece must hold half the min_plane_fraction share of the points (and
+#: PLANE_PIECE_PIXELS): a plane that is only scattered pieces is no wall.
+PLANE_LARGEST_SHARE = 0.5
+#: "Behind" a plane: more than this many inlier bands behind it (well beyond its noise).
+BEHIND_BANDS = 3
+#: The footprint whose hidden readings are counted: the plane's pixels closed over this
+#: many sampled pixels (bridges the gaps a person or furniture leaves in a wall).
+FOOTPRINT_CLOSING = 4
+#: A plane's region (where it is removed): its pixels grown by this many sampled pixels
+#: (its edges' mixed pixels are removed with it).
+REGION_GROWTH = 2
+
 
 @dataclass(frozen=True)
 class CleanFrame:
@@ -316,12 +349,13 @@ def fit_background(depths, intrinsics: Intrinsics, settings: CleanSettings = Cle
         if len(planes) == settings.max_planes:
             break
         rest = np.flatnonzero(free)
-        if len(rest) < max(100, settings.min_plane_fraction * total):
+        if len(rest) < max(MIN_PLANE_POINTS, settings.min_plane_fraction * total):
             break
         q = pts[rest]
         cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(q))
         dist = float(plane_band(np.median(q[:, 2]), noise, settings))
-        (a, b, c, d), inl = cloud.segment_plane(dist, 3, 300, 0.999)
+        (a, b, c, d), inl = cloud.segment_plane(dist, RANSAC_SAMPLE, RANSAC_ITERATIONS,
+                                                RANSAC_CONFIDENCE)
         inl = np.asarray(inl)
         if len(inl) < settings.min_plane_fraction * total:
             break
@@ -337,10 +371,11 @@ def fit_background(depths, intrinsics: Intrinsics, settings: CleanSettings = Cle
         if ncomp == 0:
             continue
         sizes = np.bincount(comp.ravel())[1:]
-        big = np.flatnonzero(sizes >= max(sizes.max() * 0.2, 30)) + 1
+        big = np.flatnonzero(sizes >= max(sizes.max() * PLANE_PIECE_SHARE, PLANE_PIECE_PIXELS)) + 1
         mask = np.isin(comp, big)
         qi = grid[comp == int(np.argmax(sizes)) + 1]
-        if len(qi) < max(30, 0.5 * settings.min_plane_fraction * total):
+        if len(qi) < max(PLANE_PIECE_PIXELS,
+                         PLANE_LARGEST_SHARE * settings.min_plane_fraction * total):
             continue
         qi = qi - qi.mean(axis=0)
         extent = np.sqrt(np.linalg.eigvalsh(qi.T @ qi / len(qi)))  # ascending
@@ -349,9 +384,9 @@ def fit_background(depths, intrinsics: Intrinsics, settings: CleanSettings = Cle
         inside = mask[on]
         # an opaque background surface hides what is behind it: inside its (closed)
         # image footprint, hardly any reading lies behind the plane
-        foot = ndimage.binary_closing(mask, iterations=4) | mask
+        foot = ndimage.binary_closing(mask, iterations=FOOTPRINT_CLOSING) | mask
         behind_grid = np.zeros(on.shape, bool)
-        behind_grid[on] = signed < -3 * band_all
+        behind_grid[on] = signed < -BEHIND_BANDS * band_all
         if (foot & behind_grid).sum() > settings.max_behind * inside.sum():
             continue
         planes.append(plane)
@@ -371,7 +406,7 @@ def fit_background(depths, intrinsics: Intrinsics, settings: CleanSettings = Cle
     h, w = full.shape
     regions = np.zeros((len(planes), h, w), bool)
     for k, m in enumerate(inlier_masks):
-        big = ndimage.binary_dilation(m, iterations=2)
+        big = ndimage.binary_dilation(m, iterations=REGION_GROWTH)
         big = np.repeat(np.repeat(big, stride, axis=0), stride, axis=1)[:h, :w]
         regions[k] = big
     return Background(planes=planes, floor=floor, regions=regions, noise=noise, static=static)
@@ -850,7 +885,7 @@ def _join_along_skeleton(person: np.ndarray, labels: np.ndarray, count: int, pts
     m of the skeleton's bones and that touch the person in the image with a depth step
     under ``max_step`` m (a self-occlusion edge, not a chair standing apart)."""
     from .skeleton import PARENTS
-    from .skinning import point_segment_distances
+    from .geometry import point_segment_distances
 
     joints = np.asarray(skeleton, dtype=np.float64)
     bones = [(j, p) for j, p in enumerate(PARENTS)
@@ -1284,7 +1319,7 @@ def _trim_to_skeleton(person: np.ndarray, depth: np.ndarray, rays: np.ndarray, s
     ``trim`` m) of a tracker skeleton (18, 3) with at least 8 tracked joints. Returns
     (mask, pixels dropped)."""
     from .skeleton import JOINT_INDEX, JOINT_NAMES, PARENTS
-    from .skinning import point_segment_distances
+    from .geometry import point_segment_distances
 
     joints = np.asarray(skeleton, dtype=np.float64)
     ok = np.isfinite(joints).all(axis=1)

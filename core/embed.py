@@ -21,132 +21,16 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
-import scipy.sparse as sp
-from scipy.sparse.csgraph import connected_components
 
 from . import skeleton as sk
 from .errors import DepthPoseError
+from .geometry import Contour, cross_sections, face_bounds, line_hits
 
 J = sk.JOINT_INDEX
 
 
 # ----------------------------------------------------------------------------------
-# Cross-sections and line hits
-
-
-@dataclass(frozen=True)
-class Contour:
-    """One closed loop where a plane cuts the surface.
-
-    centroid (3,) m: area centroid of the enclosed region; area m^2; perimeter m;
-    points (K, 3) m: midpoints of the loop's segments (unordered).
-    """
-
-    centroid: np.ndarray
-    area: float
-    perimeter: float
-    points: np.ndarray
-
-    @property
-    def radius(self) -> float:
-        """Radius (m) of the disc with the same area."""
-        return float(np.sqrt(max(self.area, 0.0) / np.pi))
-
-
-def _plane_basis(normal: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    n = normal / np.linalg.norm(normal)
-    helper = np.array([1.0, 0.0, 0.0]) if abs(n[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
-    u = np.cross(n, helper)
-    u /= np.linalg.norm(u)
-    return u, np.cross(n, u)
-
-
-def cross_sections(vertices: np.ndarray, faces: np.ndarray, origin: np.ndarray,
-                   normal: np.ndarray, face_normals: np.ndarray | None = None,
-                   bounds: tuple[np.ndarray, np.ndarray] | None = None) -> list[Contour]:
-    """All closed loops of the plane through ``origin`` (3,) m with ``normal`` (3,)
-    cutting a closed, outward-oriented mesh (vertices (V, 3) m, faces (F, 3)).
-
-    Vectorised: each crossing triangle gives one oriented segment (direction
-    ``face normal x plane normal``), loops are connected components over the crossed
-    edges, and each loop's area and centroid come from Green's theorem summed over its
-    segments, so no loop ordering is needed. Open loops (a mesh hole) are dropped.
-    ``bounds``: :func:`face_bounds` of the mesh, to skip faces far from the plane.
-    """
-    v = np.asarray(vertices, dtype=np.float64)
-    f = np.asarray(faces, dtype=np.int64)
-    n = np.asarray(normal, dtype=np.float64)
-    n = n / np.linalg.norm(n)
-    if bounds is not None:                                # faces whose sphere meets the plane
-        near = np.abs((bounds[0] - origin) @ n) <= bounds[1]
-        f = f[near]
-        if face_normals is not None:
-            face_normals = face_normals[near]
-    d = (v - origin) @ n
-    d[d == 0.0] = 1e-12                                   # no vertex exactly on the plane
-    side = d[f] > 0                                       # (F, 3)
-    hit = side.any(axis=1) & ~side.all(axis=1)
-    if not hit.any():
-        return []
-    fh = f[hit]
-    sh = side[hit]
-    # for each crossing face, the lone vertex (the one whose side differs from the others)
-    lone = np.where(sh.sum(axis=1) == 1, np.argmax(sh, axis=1), np.argmin(sh, axis=1))
-    a = fh[np.arange(len(fh)), lone]
-    b = fh[np.arange(len(fh)), (lone + 1) % 3]
-    c = fh[np.arange(len(fh)), (lone + 2) % 3]
-
-    def crossing(p, q):
-        t = d[p] / (d[p] - d[q])
-        return v[p] + t[:, None] * (v[q] - v[p])
-
-    p1, p2 = crossing(a, b), crossing(a, c)               # on edges (a, b) and (a, c)
-    if face_normals is None:
-        fn = np.cross(v[fh[:, 1]] - v[fh[:, 0]], v[fh[:, 2]] - v[fh[:, 0]])
-    else:
-        fn = face_normals[hit]
-    flip = np.einsum("ij,ij->i", np.cross(fn, n), p2 - p1) < 0
-    start = np.where(flip[:, None], p2, p1)
-    end = np.where(flip[:, None], p1, p2)
-    # loops: connected components over crossed edges (undirected edge keys)
-    nv = len(v)
-    e1 = np.minimum(a, b) * nv + np.maximum(a, b)
-    e2 = np.minimum(a, c) * nv + np.maximum(a, c)
-    keys, inv = np.unique(np.concatenate((e1, e2)), return_inverse=True)
-    m = len(fh)
-    graph = sp.coo_matrix((np.ones(m), (inv[:m], inv[m:])), shape=(len(keys), len(keys)))
-    ncomp, label = connected_components(graph, directed=False)
-    seg_label = label[inv[:m]]
-    degree = np.bincount(np.concatenate((inv[:m], inv[m:])), minlength=len(keys))
-    open_comp = np.zeros(ncomp, bool)
-    open_comp[label[degree != 2]] = True
-    u, w = _plane_basis(n)
-    su, sv = (start - origin) @ u, (start - origin) @ w
-    eu, ev = (end - origin) @ u, (end - origin) @ w
-    cross = su * ev - eu * sv                             # (m,)
-    area = 0.5 * np.bincount(seg_label, cross, ncomp)
-    cu = np.bincount(seg_label, (su + eu) * cross, ncomp)
-    cv = np.bincount(seg_label, (sv + ev) * cross, ncomp)
-    length = np.bincount(seg_label, np.linalg.norm(end - start, axis=1), ncomp)
-    mid = 0.5 * (start + end)
-    order = np.argsort(seg_label, kind="stable")
-    bounds = np.searchsorted(seg_label[order], np.arange(ncomp + 1))
-    out = []
-    for k in range(ncomp):
-        if open_comp[k] or abs(area[k]) < 1e-10:
-            continue
-        centroid = origin + (cu[k] * u + cv[k] * w) / (6.0 * area[k])
-        out.append(Contour(centroid=centroid, area=float(abs(area[k])),
-                           perimeter=float(length[k]),
-                           points=mid[order[bounds[k]:bounds[k + 1]]]))
-    return out
-
-
-def face_bounds(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Bounding sphere of each face: centres (F, 3) m and radii (F,) m."""
-    tri = np.asarray(vertices, dtype=np.float64)[np.asarray(faces)]
-    centre = tri.mean(axis=1)
-    return centre, np.linalg.norm(tri - centre[:, None], axis=2).max(axis=1) + 1e-9
+# Cross-sections and line hits (core/geometry.py) of one mesh
 
 
 class _Mesh:
@@ -161,30 +45,6 @@ class _Mesh:
 
     def hits(self, point, direction) -> np.ndarray:
         return line_hits(self.v, self.f, point, direction)
-
-
-def line_hits(vertices: np.ndarray, faces: np.ndarray, point: np.ndarray,
-              direction: np.ndarray) -> np.ndarray:
-    """Parameters t (sorted, m) where the line ``point + t * direction`` (unit
-    direction) crosses the surface. vertices (V, 3) m, faces (F, 3). Returns (K,)."""
-    v = np.asarray(vertices, dtype=np.float64) - point
-    dvec = np.asarray(direction, dtype=np.float64)
-    dvec = dvec / np.linalg.norm(dvec)
-    u, w = _plane_basis(dvec)
-    q = np.stack((v @ u, v @ w), axis=1)[np.asarray(faces)]      # (F, 3, 2)
-    t_along = (v @ dvec)[np.asarray(faces)]                      # (F, 3)
-    # barycentric coordinates of the origin (0, 0) in each projected triangle
-    x0, y0 = q[:, 0, 0], q[:, 0, 1]
-    x1, y1 = q[:, 1, 0] - x0, q[:, 1, 1] - y0
-    x2, y2 = q[:, 2, 0] - x0, q[:, 2, 1] - y0
-    det = x1 * y2 - x2 * y1
-    ok = np.abs(det) > 1e-18
-    det = np.where(ok, det, 1.0)
-    b1 = (-x0 * y2 + y0 * x2) / det
-    b2 = (-y0 * x1 + x0 * y1) / det
-    inside = ok & (b1 >= 0) & (b2 >= 0) & (b1 + b2 <= 1)
-    t = (1 - b1 - b2) * t_along[:, 0] + b1 * t_along[:, 1] + b2 * t_along[:, 2]
-    return np.sort(t[inside])
 
 
 def _nearest_contour(contours: list[Contour], point: np.ndarray, max_dist: float) -> Contour | None:
@@ -350,8 +210,8 @@ def body_frame(vertices: np.ndarray, faces: np.ndarray, tracker: np.ndarray | No
         # the feet decide which way is forward: toes are ahead of the shins
         h = v @ up
         lo, height = h.min(), np.ptp(h)
-        foot = v[h < lo + 0.03 * height]
-        shin = v[(h > lo + 0.08 * height) & (h < lo + 0.12 * height)]
+        foot = v[h < lo + FACING_FOOT_BAND * height]
+        shin = v[(h > lo + FACING_SHIN_BAND[0] * height) & (h < lo + FACING_SHIN_BAND[1] * height)]
         feet_say = np.sign((foot.mean(0) - shin.mean(0)) @ forward)
         if t_left is not None:
             tracker_says = np.sign(t_left @ lateral)
@@ -364,13 +224,15 @@ def body_frame(vertices: np.ndarray, faces: np.ndarray, tracker: np.ndarray | No
     frame = BodyFrame(axes, centre)
     q = frame.to_body(v)
     height = np.ptp(q[:, 1])
-    # origin: sole plane, below the trunk's centre (centroid of the slice at 0.6 height)
+    # origin: sole plane, below the trunk's centre (centroid of the slice TRUNK_CUT_HEIGHT up)
     y0 = q[:, 1].min()
-    trunk = [c for c in cross_sections(q, faces, np.array([0.0, y0 + 0.6 * height, 0.0]),
+    trunk = [c for c in cross_sections(q, faces,
+                                       np.array([0.0, y0 + TRUNK_CUT_HEIGHT * height, 0.0]),
                                        np.array([0.0, 1.0, 0.0]))]
     if not trunk:
-        raise DepthPoseError("the body mesh has no closed cross-section at chest height; "
-                             "is it a closed (watertight) body?")
+        raise DepthPoseError(f"the body mesh has no closed cross-section at "
+                             f"{TRUNK_CUT_HEIGHT:g} of its height (the trunk); is it a "
+                             "closed (watertight) body?")
     c = max(trunk, key=lambda k: k.area).centroid
     origin = frame.from_body(np.array([c[0], y0, c[2]]))
     return BodyFrame(axes, origin), notes
@@ -410,6 +272,69 @@ KNEE_S_FALLBACK = 0.595
 
 #: Reference stature (m) for the allometric terms (about the adult mean of Drillis-Contini).
 REF_HEIGHT = 1.75
+
+# ---- search bands of the measurements: where on the body each landmark is looked for,
+# in fractions of the body's height H (or of a segment), named after what they must
+# contain. Drillis-Contini heights for reference: ankle 0.039, knee 0.285, hip joint
+# 0.530, chest 0.720, shoulder 0.818, chin 0.870 H; hand 0.108 H. The bands are wide
+# enough for the library's bodies; none was fitted (the fitted numbers are CALIBRATION).
+
+#: Which way the toes point (body_frame): the foot is the mesh below FACING_FOOT_BAND H
+#: (under the ankle), the shin the slice FACING_SHIN_BAND H (above the ankle's bulge,
+#: far below the knee); the toes lie ahead of the shin.
+FACING_FOOT_BAND = 0.03
+FACING_SHIN_BAND = (0.08, 0.12)
+#: The cut through the trunk that centres the body frame: between the hip joint and the
+#: chest, where the arms of the standard pose are away from the trunk.
+TRUNK_CUT_HEIGHT = 0.6
+#: Horizontal cuts read the legs and the trunk from just above the sole to just below
+#: the head top (start, stop, step; 0.005 H is 9 mm for a 1.75 m body).
+PROFILE_CUTS = (0.02, 0.995, 0.005)
+#: The legs are read below LEG_TOP H (the crotch lies below the hip joint), from loops
+#: larger than LEG_MIN_AREA m^2 (a disc of 8 mm radius: smaller ones are mesh folds),
+#: and must be separate over at least LEG_MIN_CUTS cuts (0.1 H) each.
+LEG_TOP = 0.5
+LEG_MIN_AREA = 2e-4
+LEG_MIN_CUTS = 20
+#: The crotch is the first surface the vertical rays between the legs meet above
+#: CROTCH_MIN_HEIGHT H (above the knees, so not the inner surface of a knee).
+CROTCH_MIN_HEIGHT = 0.35
+#: A trunk cut that no loop spans takes the loop nearest the midline within
+#: TRUNK_SEARCH H; the midline's back and front are the loop's points within
+#: MIDLINE_BAND H (1 cm) of x = 0.
+TRUNK_SEARCH = 0.1
+MIDLINE_BAND = 0.006
+#: The neck is the thinnest trunk loop within NECK_BAND H (from below the shoulders to
+#: above the chin).
+NECK_BAND = (0.80, 0.93)
+#: The head's depth is read from the vertices above the neck by HEAD_ABOVE_NECK of the
+#: neck-to-top distance (above the jaw) and within HEAD_HALF_WIDTH H of the midline.
+HEAD_ABOVE_NECK = 0.35
+HEAD_HALF_WIDTH = 0.1
+#: The knee cue (_knee_cue), in fractions of ankle -> crotch: the calf's furthest-back
+#: point within KNEE_CALF_BAND, the thigh's furthest-forward point below KNEE_THIGH_TOP
+#: (the buttock's fold lies above it).
+KNEE_CALF_BAND = (0.2, 0.6)
+KNEE_THIGH_TOP = 0.92
+#: The foot's outline is the cut's loop nearest the ankle within FOOT_SEARCH H.
+FOOT_SEARCH = 0.25
+#: The arm trace (_arm_trace) walks from the finger tip toward a point ARM_TOWARD H
+#: (sideways, up) in the body frame, about the shoulder, cutting every ARM_TRACE_STEP H;
+#: it stops where a loop grows beyond ARM_MAX_AREA H^2 (0.046 m^2 at 1.75 m, a disc of
+#: 12 cm radius: the trunk, never an arm) or jumps more than ARM_MAX_JUMP H (5 cm).
+ARM_TOWARD = (0.10, 0.80)
+ARM_TRACE_STEP = 0.004
+ARM_MAX_AREA = 0.015
+ARM_MAX_JUMP = 0.03
+#: The upper arm's axis is fitted to the trace's last UPPER_ARM_BAND H (from, to before
+#: its end; else its last UPPER_ARM_FALLBACK share) and the wrist is the narrowest loop
+#: WRIST_BAND H from the finger tip (around the hand's 0.108 H).
+UPPER_ARM_BAND = (0.10, 0.01)
+UPPER_ARM_FALLBACK = 0.6
+WRIST_BAND = (0.07, 0.14)
+#: A tracker joint standing in for an arm is moved to the centre of the arm's
+#: cross-section within ARM_SNAP H (an arm's radius, with the tracker's error).
+ARM_SNAP = 0.06
 
 #: The placement coefficients, fitted by least squares (scipy least_squares, plain
 #: then soft-L1 with a 10 mm scale, all 18 joints x 3 axes in the body frame) over the
@@ -536,14 +461,14 @@ def _midline_z(points: np.ndarray, band: float, pick) -> float:
 def _measure(m: "_Mesh", H: float, notes: list, report: dict,
              tracker: np.ndarray | None) -> _Measures:
     """Landmarks and profiles of the body in the body frame (see _Measures)."""
-    ys = np.arange(0.02, 0.995, 0.005) * H
+    ys = np.arange(*PROFILE_CUTS) * H
     cuts = [_horizontal(m, y) for y in ys]
     # legs: below the crotch, the loop on each side nearest the midline
     prof = {+1: [], -1: []}
     for y, cs in zip(ys, cuts):
-        if y > 0.5 * H:
+        if y > LEG_TOP * H:
             break
-        cs = [c for c in cs if c.area > 2e-4]
+        cs = [c for c in cs if c.area > LEG_MIN_AREA]
         for s in (+1, -1):
             mine = [c for c in cs if s * c.centroid[0] > 0]
             if not mine:
@@ -553,7 +478,7 @@ def _measure(m: "_Mesh", H: float, notes: list, report: dict,
                 continue
             prof[s].append((y, c.radius, c.centroid[0], c.centroid[2]))
     prof = {s: np.array(p).reshape(-1, 4) for s, p in prof.items()}
-    if min(len(prof[1]), len(prof[-1])) < 20:
+    if min(len(prof[1]), len(prof[-1])) < LEG_MIN_CUTS:
         raise DepthPoseError("could not find two separate legs in the body mesh; the rig "
                              "needs the standard pose (standing, feet apart)")
     # crotch: the first surface above the knees on the midline between the legs, the
@@ -564,7 +489,7 @@ def _measure(m: "_Mesh", H: float, notes: list, report: dict,
     firsts = []
     for dz in np.linspace(0.0, CROTCH_FRONT, 4) * H:
         hits = m.hits(np.array([0.0, 0.0, zmid + dz]), np.array([0.0, 1.0, 0.0]))
-        hits = hits[hits > 0.35 * H]
+        hits = hits[hits > CROTCH_MIN_HEIGHT * H]
         if len(hits):
             firsts.append(float(hits[0]))
     sep_top = min(prof[1][:, 0].max(), prof[-1][:, 0].max())
@@ -579,16 +504,19 @@ def _measure(m: "_Mesh", H: float, notes: list, report: dict,
         if span:
             c = min(span, key=lambda c: abs(c.centroid[0]) + abs(c.centroid[2] - zmid))
         else:
-            c = _nearest_contour(cs, np.array([0.0, y, zmid]), 0.1 * H) if y > crotch else None
-        rows.append(_loop_row(c if y > crotch else None, 0.006 * H))
+            c = _nearest_contour(cs, np.array([0.0, y, zmid]), TRUNK_SEARCH * H) \
+                if y > crotch else None
+        rows.append(_loop_row(c if y > crotch else None, MIDLINE_BAND * H))
     rows = np.array(rows)
     trunk, mid = rows[:, :7], rows[:, 7:9]
     # neck: the thinnest trunk loop between the shoulders and the head
-    band = np.nonzero((ys > 0.80 * H) & (ys < 0.93 * H) & np.isfinite(trunk[:, 0]))[0]
+    band = np.nonzero((ys > NECK_BAND[0] * H) & (ys < NECK_BAND[1] * H)
+                      & np.isfinite(trunk[:, 0]))[0]
     if not len(band):
         raise DepthPoseError("could not find the neck in the body mesh; is the head whole?")
     neck_y = float(ys[band[np.argmin(trunk[band, 0])]])
-    head = m.v[(m.v[:, 1] > neck_y + 0.35 * (H - neck_y)) & (np.abs(m.v[:, 0]) < 0.1 * H)]
+    head = m.v[(m.v[:, 1] > neck_y + HEAD_ABOVE_NECK * (H - neck_y))
+               & (np.abs(m.v[:, 0]) < HEAD_HALF_WIDTH * H)]
     head_z = np.array([head[:, 2].min(), head[:, 2].max()])
     shank, foot = {}, {}
     for s in (+1, -1):
@@ -628,11 +556,11 @@ def _knee_cue(p: np.ndarray, ankle_y: float, crotch: float) -> float | None:
     y = p[:, 0]
     z = np.convolve(np.pad(p[:, 3], 2, mode="edge"), np.ones(5) / 5, mode="valid")
     u = (y - ankle_y) / (crotch - ankle_y)
-    calf = np.nonzero((u > 0.2) & (u < 0.6))[0]
+    calf = np.nonzero((u > KNEE_CALF_BAND[0]) & (u < KNEE_CALF_BAND[1]))[0]
     if len(calf) < 5:
         return None
     k0 = calf[np.argmin(z[calf])]
-    thigh = np.nonzero((y > y[k0]) & (u < 0.92))[0]
+    thigh = np.nonzero((y > y[k0]) & (u < KNEE_THIGH_TOP))[0]
     if len(thigh) < 5:
         return None
     k1 = thigh[np.argmax(z[thigh])]
@@ -649,7 +577,7 @@ def _foot_outline(m, H, ankle):
     """The foot's outline at the metatarsal heads' height, in the floor plane: heel (2,)
     xz, unit axis toward the toes (2,), length and width (m)."""
     cs = _horizontal(m, BALL_HEIGHT * H)
-    c = _nearest_contour(cs, np.array([ankle[0], BALL_HEIGHT * H, ankle[2]]), 0.25 * H)
+    c = _nearest_contour(cs, np.array([ankle[0], BALL_HEIGHT * H, ankle[2]]), FOOT_SEARCH * H)
     if c is None:
         raise DepthPoseError("could not find the feet in the body mesh (open soles?)")
     pts = c.points[:, [0, 2]]
@@ -662,7 +590,7 @@ def _foot_outline(m, H, ankle):
     return mean + s.min() * axis, axis, float(np.ptp(s)), float(np.ptp(w))
 
 
-#: The arm trace must reach this many steps (0.004 H each: 0.16 H, past the elbow) from
+#: The arm trace must reach this many steps (ARM_TRACE_STEP H each: 0.16 H, past the elbow) from
 #: the finger tip to be used; it starts at the tip, else this far up the arm (fractions
 #: of H: up to about half a hand's length, Drillis-Contini's hand is 0.108 H), since a
 #: reconstruction can fuse the fingers into a blob whose cross-sections are open loops.
@@ -674,18 +602,19 @@ def _arm_trace(m, H, s):
     """Cross-section trace of one arm from the finger tip, and where the upper arm's
     axis leaves the shoulder; None if the arm cannot be followed (touching the body)."""
     tip = m.v[np.argmax(s * m.v[:, 0])]
-    toward = np.array([s * 0.10 * H, 0.80 * H, 0.0])
-    step = 0.004 * H
+    toward = np.array([s * ARM_TOWARD[0] * H, ARM_TOWARD[1] * H, 0.0])
+    step = ARM_TRACE_STEP * H
     for skip in ARM_TRACE_SKIPS:        # a reconstructed hand can be a blob the cuts lose
-        tr = _trace_limb(m, tip, toward, step, 0.015 * H ** 2, 0.03 * H, skip=skip * H)
+        tr = _trace_limb(m, tip, toward, step, ARM_MAX_AREA * H ** 2, ARM_MAX_JUMP * H,
+                         skip=skip * H)
         if len(tr.t) and tr.t[-1] >= ARM_TRACE_MIN_STEPS * step:
             break
     else:
         return None
     end = tr.t[-1]
-    upper = (tr.t > end - 0.10 * H) & (tr.t < end - 0.01 * H)
+    upper = (tr.t > end - UPPER_ARM_BAND[0] * H) & (tr.t < end - UPPER_ARM_BAND[1] * H)
     if upper.sum() < 4:
-        upper = tr.t > 0.6 * end
+        upper = tr.t > UPPER_ARM_FALLBACK * end
     c, d = _fit_line(tr.centroids[upper])
     if d @ (tr.centroids[-1] - tr.centroids[0]) < 0:
         d = -d
@@ -694,7 +623,7 @@ def _arm_trace(m, H, s):
     hits = m.hits(c, d)
     hits = hits[hits > 0]
     t_exit_line = float(hits[0]) if len(hits) else float(end - tc + 2 * r)
-    band = np.nonzero((tr.t > 0.07 * H) & (tr.t < 0.14 * H))[0]    # the wrist's narrowing
+    band = np.nonzero((tr.t > WRIST_BAND[0] * H) & (tr.t < WRIST_BAND[1] * H))[0]  # narrowing
     narrow = float(tr.t[band[np.argmin(tr.radii[band])]]) if len(band) else HAND * H
     return {"t": tr.t, "cen": tr.centroids, "rad": tr.radii, "narrow": narrow,
             "end": float(end), "c": c, "d": d, "tc": tc,
@@ -726,8 +655,8 @@ def _arm_from_tracker(m, H, tracker, side):
         return None
     sh, el, wr = (tracker[J[n]] for n in names)
     d1, d2 = (el - sh) / np.linalg.norm(el - sh), (wr - el) / np.linalg.norm(wr - el)
-    return {names[0]: _snap(m, sh, d1, 0.06 * H), names[1]: _snap(m, el, d1 + d2, 0.06 * H),
-            names[2]: _snap(m, wr, d2, 0.06 * H)}
+    return {names[0]: _snap(m, sh, d1, ARM_SNAP * H),
+            names[1]: _snap(m, el, d1 + d2, ARM_SNAP * H), names[2]: _snap(m, wr, d2, ARM_SNAP * H)}
 
 
 def _at(ms: _Measures, col: np.ndarray, y: float) -> float:

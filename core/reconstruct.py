@@ -38,7 +38,59 @@ from .capture import Capture, Intrinsics
 from .clean import (Background, CleanFrame, CleanSettings, NoPersonError, clean_frame,
                     curvature_sample, fit_background, skeleton_up)
 from .errors import Cancelled, DepthPoseError
+from .geometry import finish_mesh, largest_component, mesh_checks, repair_closed
 from .progress import Progress
+
+# ---- fixed constants of the registration, fusion and closing (the tunable ones are
+# ReconstructSettings). Named here so each says why it has its value; none was re-fitted.
+
+#: ICP: at most this many iterations per coarse-to-fine distance, stopping earlier once
+#: the relative change of fitness and of inlier RMSE is below ICP_CONVERGENCE (open3d's
+#: defaults are 30 and 1e-6; 20 is what the registration was written and benched with:
+#: each frame starts from the steady turn's prediction, so few iterations are needed).
+ICP_MAX_ITERATIONS = 20
+ICP_CONVERGENCE = 1e-6
+#: ICP source points of a frame: icp_fraction of its points, but never fewer than this
+#: (a small or distant person: ICP's normal equations need a few hundred points).
+ICP_MIN_SOURCE_POINTS = 200
+#: Loop closure: candidate pairs lie one turn apart within a window of the larger of
+#: loop_angle_deg and LOOP_WINDOW_STEPS frame steps (with few frames the nearest frame
+#: one turn on is a whole step away), widened by what the chained turn falls short of
+#: 360 degrees, at most LOOP_MAX_SHORTFALL_DEG (a wrong focal length shrinks every step,
+#: so frames one real turn apart can look that much short of 360).
+LOOP_WINDOW_STEPS = 1.25
+LOOP_MAX_SHORTFALL_DEG = 40.0
+#: Loop edges are picked at least this many frame steps apart (the edges then constrain
+#: different parts of the turn instead of one pair of frames several times).
+LOOP_EDGE_SPACING_STEPS = 2
+#: When the first loop edge does not align, its ICP is retried from the loop turned by
+#: these angles (degrees) about the turn's axis: the chained turn's drift is a rotation
+#: about that axis, normally 1-2 degrees, and up to max_loop_drift_deg is accepted.
+LOOP_RETRY_TURNS_DEG = (6, -6, 12, -12, 18, -18, 24, -24)
+#: open3d pose-graph optimisation: prune edges whose line-process weight falls below
+#: this (open3d's default, 0.25) and weight loop-closure edges by this much (open3d's
+#: default is 1.0; the loop edges are the only link across the turn's seam).
+POSE_GRAPH_EDGE_PRUNE = 0.25
+POSE_GRAPH_LOOP_PREFERENCE = 2.0
+#: TSDF VoxelBlockGrid: blocks of TSDF_BLOCK_RESOLUTION^3 voxels (open3d's usual 8), and
+#: room for TSDF_BLOCK_COUNT blocks: at the default 5 mm voxel a block is 4 cm wide, so
+#: a body's ~2 m^2 of surface with its truncation band (trunc_voxels each side) touches a
+#: few thousand blocks (an estimate, not a count): 40000 leaves ample headroom.
+TSDF_BLOCK_RESOLUTION = 8
+TSDF_BLOCK_COUNT = 40000
+#: Depths integrated reach this far (m) beyond the farthest person reading of a frame
+#: (the crops hold only the person: nothing behind needs carving).
+TSDF_DEPTH_MARGIN = 0.1
+#: Screened Poisson: points thinned to POISSON_SAMPLE_VOXELS TSDF voxels first (the fused
+#: points are about one per voxel; the octree at poisson_depth is coarser), and
+#: POISSON_SCALE, the ratio of the reconstruction cube to the points' bounding box
+#: (open3d's default, 1.1: a margin so the surface does not run into the cube).
+POISSON_SAMPLE_VOXELS = 1.5
+POISSON_SCALE = 1.1
+#: The soles are sampled where the fused surface lies within the floor's plane distance
+#: (CleanSettings.plane_distance) plus this much (m) of the floor: the lowest TSDF
+#: surface of a foot stops about a voxel or two above the floor the cleaning removed.
+SOLE_BAND_MARGIN = 0.02
 
 
 @dataclass(frozen=True)
@@ -399,7 +451,7 @@ class FrameView:
     @staticmethod
     def of(cf: CleanFrame, fraction: float, flat_weight: float, seed: int) -> "FrameView":
         n = len(cf.points)
-        k = min(n, max(200, int(fraction * n)))
+        k = min(n, max(ICP_MIN_SOURCE_POINTS, int(fraction * n)))
         sel = np.arange(n) if k >= n else curvature_sample(cf.curvature, k / n, flat_weight, seed)
         rows = np.flatnonzero(cf.mask.any(axis=1))
         cols = np.flatnonzero(cf.mask.any(axis=0))
@@ -438,7 +490,7 @@ def _cloud(points: np.ndarray, normals: np.ndarray | None = None):
     return pc
 
 
-def _icp(source, target, init: np.ndarray, distances, max_iter: int = 20):
+def _icp(source, target, init: np.ndarray, distances, max_iter: int = ICP_MAX_ITERATIONS):
     """Coarse-to-fine point-to-plane ICP (Tukey loss). Returns (T 4x4, fitness, rmse)."""
     import open3d as o3d
     reg = o3d.pipelines.registration
@@ -447,7 +499,8 @@ def _icp(source, target, init: np.ndarray, distances, max_iter: int = 20):
     for dist in distances:
         est = reg.TransformationEstimationPointToPlane(reg.TukeyLoss(k=dist))
         res = reg.registration_icp(source, target, dist, T, est,
-                                   reg.ICPConvergenceCriteria(1e-6, 1e-6, max_iter))
+                                   reg.ICPConvergenceCriteria(ICP_CONVERGENCE, ICP_CONVERGENCE,
+                                                              max_iter))
         T = res.transformation
     return np.asarray(T), float(res.fitness), float(res.inlier_rmse)
 
@@ -547,11 +600,9 @@ def register_turntable(cleaned: dict, background: Background, settings: Reconstr
     warnings = []
     loops = []
     loop_drift = None
-    # the window widens by what the chained turn falls short of 360 degrees: a wrong focal
-    # length shrinks every step, so frames one real turn apart look up to 40 degrees short
-    # (and it is at least a step and a quarter: with few frames the nearest frame one
-    # turn on is a whole step away)
-    window = max(settings.loop_angle_deg, 1.25 * step_deg) + min(40.0, max(0.0, 360.0 - span))
+    # the window widens by what the chained turn falls short of 360 degrees (LOOP_*)
+    window = max(settings.loop_angle_deg, LOOP_WINDOW_STEPS * step_deg) \
+        + min(LOOP_MAX_SHORTFALL_DEG, max(0.0, 360.0 - span))
     if span >= settings.min_turn_deg:
         cands = []
         for i in order:
@@ -564,7 +615,8 @@ def register_turntable(cleaned: dict, background: Background, settings: Reconstr
         for _, i, j in cands:
             if len(picked) >= settings.max_loop_edges:
                 break
-            if any(abs(theta[i] - theta[p]) < 2 * step_deg for p, _ in picked):
+            if any(abs(theta[i] - theta[p]) < LOOP_EDGE_SPACING_STEPS * step_deg
+                   for p, _ in picked):
                 continue
             picked.append((i, j))
         drifts = []
@@ -576,7 +628,7 @@ def register_turntable(cleaned: dict, background: Background, settings: Reconstr
             target = _model_cloud([tgt[p] for p in near], poses, near, settings)
             centre = poses[j][:3, :3] @ tgt[j][0].mean(axis=0) + poses[j][:3, 3]
             starts = corrections if loops else corrections + [
-                _turn_about(mean_axis, centre, d) for d in (6, -6, 12, -12, 18, -18, 24, -24)]
+                _turn_about(mean_axis, centre, d) for d in LOOP_RETRY_TURNS_DEG]
             for C in starts:
                 T, fit, rmse = _icp(src[i], target, C @ poses[i], settings.icp_distances)
                 if fit >= settings.min_icp_fitness and rmse <= settings.max_icp_rmse:
@@ -610,7 +662,8 @@ def register_turntable(cleaned: dict, background: Background, settings: Reconstr
                 src[i], info_pts[j], settings.icp_distances[-1], T)
             graph.edges.append(reg.PoseGraphEdge(index[i], index[j], T, info, uncertain=True))
         opt = reg.GlobalOptimizationOption(max_correspondence_distance=settings.icp_distances[-1],
-                                           edge_prune_threshold=0.25, preference_loop_closure=2.0,
+                                           edge_prune_threshold=POSE_GRAPH_EDGE_PRUNE,
+                                           preference_loop_closure=POSE_GRAPH_LOOP_PREFERENCE,
                                            reference_node=0)
         with o3d.utility.VerbosityContextManager(o3d.utility.VerbosityLevel.Error):
             reg.global_optimization(graph, reg.GlobalOptimizationLevenbergMarquardt(),
@@ -661,11 +714,11 @@ def fuse_tsdf(frames: list[FrameView], poses: list[np.ndarray], intrinsics: Intr
     dev = o3c.Device("CPU:0")
     vbg = o3d.t.geometry.VoxelBlockGrid(
         attr_names=("tsdf", "weight"), attr_dtypes=(o3c.float32, o3c.float32),
-        attr_channels=((1), (1)), voxel_size=settings.voxel_size, block_resolution=8,
-        block_count=40000, device=dev)
+        attr_channels=((1), (1)), voxel_size=settings.voxel_size,
+        block_resolution=TSDF_BLOCK_RESOLUTION, block_count=TSDF_BLOCK_COUNT, device=dev)
     K = o3c.Tensor(np.array([[intrinsics.fx, 0, intrinsics.cx], [0, intrinsics.fy, intrinsics.cy],
                              [0, 0, 1]]), o3c.float64)
-    depth_max = float(max(fv.depth.max() for fv in frames)) + 0.1
+    depth_max = float(max(fv.depth.max() for fv in frames)) + TSDF_DEPTH_MARGIN
     full = np.zeros((intrinsics.height, intrinsics.width), np.float32)
     for fv, P in zip(frames, poses):
         full[:] = 0
@@ -679,17 +732,6 @@ def fuse_tsdf(frames: list[FrameView], poses: list[np.ndarray], intrinsics: Intr
     cloud = vbg.extract_point_cloud()
     return (cloud.point.positions.numpy().astype(np.float64),
             cloud.point.normals.numpy().astype(np.float64))
-
-
-def _largest_component(mesh):
-    if len(mesh.triangles) == 0:
-        return mesh
-    labels, counts, _ = mesh.cluster_connected_triangles()
-    labels = np.asarray(labels)
-    keep = int(np.argmax(np.asarray(counts)))
-    mesh.remove_triangles_by_mask(labels != keep)
-    mesh.remove_unreferenced_vertices()
-    return mesh
 
 
 def sole_points(points: np.ndarray, floor: np.ndarray, spacing: float = 0.005,
@@ -737,186 +779,20 @@ def close_surface(points: np.ndarray, normals: np.ndarray, floor: np.ndarray | N
     import open3d as o3d
     pts, nrm = points, normals
     if floor is not None:
-        sp, sn = sole_points(points, floor, band=settings.clean.plane_distance + 0.02)
+        sp, sn = sole_points(points, floor,
+                             band=settings.clean.plane_distance + SOLE_BAND_MARGIN)
         pts = np.concatenate([pts, sp])
         nrm = np.concatenate([nrm, sn])
     pc = _cloud(pts, nrm)
-    pc = pc.voxel_down_sample(settings.voxel_size * 1.5)
+    pc = pc.voxel_down_sample(settings.voxel_size * POISSON_SAMPLE_VOXELS)
     with o3d.utility.VerbosityContextManager(o3d.utility.VerbosityLevel.Error):
         mesh, _ = o3d.geometry.TriangleMesh.create_from_point_cloud_poisson(
-            pc, depth=settings.poisson_depth, scale=1.1, linear_fit=False,
+            pc, depth=settings.poisson_depth, scale=POISSON_SCALE, linear_fit=False,
             n_threads=settings.threads or -1)
-    mesh = _largest_component(mesh)
+    mesh = largest_component(mesh)
     v = np.asarray(mesh.vertices).copy()
     if floor is not None:
         h = v @ floor[:3] + floor[3]
         below = h < 0
         v[below] -= h[below, None] * floor[:3]
     return repair_closed(v, np.asarray(mesh.triangles).astype(np.int32))
-
-
-#: Rounds of hole filling in repair_closed: the first fills the holes as they are; each
-#: later round first drops the faces around what is left open or pinched (two fans
-#: meeting at one vertex, as decimation can leave; a small hole whose only fill reuses
-#: an edge the mesh already has), so the fill triangulates a wider hole another way.
-REPAIR_ROUNDS = 3
-
-
-def repair_closed(vertices: np.ndarray, faces: np.ndarray):
-    """Close what Poisson left open (where the surface ran into its bounding box, e.g.
-    above a head cut off by the image border): triangulate boundary loops, drop
-    non-manifold edges and pinched vertices, keep the largest component; up to
-    REPAIR_ROUNDS rounds. A closed mesh passes unchanged."""
-    v, f = vertices, faces
-    for k in range(REPAIR_ROUNDS):
-        if mesh_checks(v, f)["watertight"]:
-            break
-        v, f = _fill_round(v, f, widen=k > 0)
-    return v, f
-
-
-def _fill_round(vertices: np.ndarray, faces: np.ndarray, widen: bool = False):
-    """One round of repair_closed: holes filled; with ``widen``, the faces touching a
-    pinched vertex or an open edge are dropped first."""
-    import open3d as o3d
-    f = np.asarray(faces, dtype=np.int64)
-    if widen:
-        e = np.sort(np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]]), axis=1)
-        edges, count = np.unique(e, axis=0, return_counts=True)
-        bad = _fan_counts(f, len(vertices)) > 1
-        bad[edges[count != 2].ravel()] = True
-        f = f[~bad[f].any(axis=1)]
-    t = o3d.t.geometry.TriangleMesh()
-    t.vertex.positions = o3d.core.Tensor(np.asarray(vertices, dtype=np.float64))
-    t.triangle.indices = o3d.core.Tensor(f)
-    mesh = t.fill_holes().to_legacy()
-    mesh.remove_duplicated_vertices()
-    mesh.remove_degenerate_triangles()
-    mesh.remove_duplicated_triangles()
-    mesh.remove_non_manifold_edges()
-    mesh.remove_unreferenced_vertices()
-    mesh = _largest_component(mesh)
-    mesh.orient_triangles()                       # the filled loops come either way round
-    v = np.asarray(mesh.vertices).copy()
-    f = np.asarray(mesh.triangles).astype(np.int32)
-    a, b, c = v[f[:, 0]], v[f[:, 1]], v[f[:, 2]]
-    if np.einsum("ij,ij->i", a, np.cross(b, c)).sum() < 0:   # signed volume: outward normals
-        f = f[:, ::-1].copy()
-    return v, f
-
-
-def finish_mesh(vertices: np.ndarray, faces: np.ndarray, target_vertices: int | None):
-    """Decimate to about target_vertices (quadric), clean degenerate parts, keep the
-    largest component. Returns vertices (V, 3) float64, faces (F, 3) int32."""
-    import open3d as o3d
-    mesh = o3d.geometry.TriangleMesh(o3d.utility.Vector3dVector(vertices),
-                                     o3d.utility.Vector3iVector(faces))
-    mesh.remove_duplicated_vertices()
-    mesh.remove_degenerate_triangles()
-    if target_vertices is not None and len(mesh.vertices) > target_vertices:
-        # closed genus-0 surface: F = 2 V - 4
-        mesh = mesh.simplify_quadric_decimation(int(2 * target_vertices))
-        mesh.remove_duplicated_vertices()
-        mesh.remove_degenerate_triangles()
-        mesh.remove_duplicated_triangles()
-        mesh.remove_non_manifold_edges()
-    mesh = _largest_component(mesh)
-    return repair_closed(np.asarray(mesh.vertices).copy(), np.asarray(mesh.triangles).astype(np.int32))
-
-
-def mesh_checks(vertices: np.ndarray, faces: np.ndarray) -> dict:
-    """Connectivity and closedness: components, edge/vertex manifold, watertight.
-
-    Watertight here: one orientable surface without boundary (every edge in exactly two
-    faces, used once in each direction), edge- and vertex-manifold. Self-intersection
-    is not tested (open3d's test is quadratic).
-    """
-    from scipy.sparse import coo_matrix
-    from scipy.sparse.csgraph import connected_components
-    f = np.asarray(faces, dtype=np.int64)
-    nv = len(vertices)
-    if len(f) == 0:
-        return dict(watertight=False, edge_manifold=False, vertex_manifold=False, components=0)
-    e = np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]])
-    key = e[:, 0] * nv + e[:, 1]
-    und = np.minimum(e[:, 0], e[:, 1]) * nv + np.maximum(e[:, 0], e[:, 1])
-    _, und_count = np.unique(und, return_counts=True)
-    edge_manifold = bool(np.all(und_count <= 2))
-    closed = bool(np.all(und_count == 2))
-    oriented = len(np.unique(key)) == len(key)
-    used = np.unique(f)
-    g = coo_matrix((np.ones(len(e)), (e[:, 0], e[:, 1])), shape=(nv, nv))
-    ncomp, lab = connected_components(g, directed=False)
-    components = len(np.unique(lab[used]))
-    # vertex manifold: the faces around each vertex form one fan (one cycle)
-    vertex_manifold = _vertex_manifold(f, nv) if closed else False
-    return dict(watertight=closed and oriented and edge_manifold and vertex_manifold,
-                edge_manifold=edge_manifold, vertex_manifold=vertex_manifold,
-                components=int(components))
-
-
-def _vertex_manifold(f: np.ndarray, nv: int) -> bool:
-    """Closed mesh: each vertex's link (opposite edges) is one cycle: #link components == 1."""
-    used = np.unique(f)
-    return bool(np.all(_fan_counts(f, nv)[used] == 1))
-
-
-def _fan_counts(f: np.ndarray, nv: int) -> np.ndarray:
-    """(nv,) the number of separate fans of faces around each vertex (the components of
-    its link graph): 1 on a manifold, 2 or more at a pinch, 0 if unused."""
-    from scipy.sparse import coo_matrix
-    from scipy.sparse.csgraph import connected_components
-    f = np.asarray(f, dtype=np.int64)
-    # for each (vertex, face) the opposite edge (a, b); link graph nodes are (vertex, other)
-    v = f.ravel()
-    a = np.roll(f, -1, axis=1).ravel()
-    b = np.roll(f, -2, axis=1).ravel()
-    pairs = np.concatenate([v * nv + a, v * nv + b])
-    uniq, inv = np.unique(pairs, return_inverse=True)
-    m = len(v)
-    g = coo_matrix((np.ones(m), (inv[:m], inv[m:])), shape=(len(uniq), len(uniq)))
-    _, lab = connected_components(g, directed=False)
-    owner = uniq // nv
-    per_vertex = np.zeros(nv, np.int64)
-    comps = np.unique(np.stack([owner, lab], 1), axis=0)
-    np.add.at(per_vertex, comps[:, 0], 1)
-    return per_vertex
-
-
-# ----------------------------------------------------------------------------------
-# quality
-
-def sample_surface(vertices: np.ndarray, faces: np.ndarray, n: int, seed: int = 0) -> np.ndarray:
-    """(n, 3) points uniformly distributed over the triangle surface (by area)."""
-    v = np.asarray(vertices, dtype=np.float64)
-    f = np.asarray(faces, dtype=np.int64)
-    a, b, c = v[f[:, 0]], v[f[:, 1]], v[f[:, 2]]
-    area = 0.5 * np.linalg.norm(np.cross(b - a, c - a), axis=1)
-    rng = np.random.default_rng(seed)
-    tri = rng.choice(len(f), size=n, p=area / area.sum())
-    r1, r2 = rng.random(n), rng.random(n)
-    s = np.sqrt(r1)
-    return (1 - s)[:, None] * a[tri] + (s * (1 - r2))[:, None] * b[tri] + (s * r2)[:, None] * c[tri]
-
-
-def point_mesh_distance(points: np.ndarray, vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
-    """(N,) exact distance (m) from each point (N, 3) to the triangle mesh (open3d)."""
-    import open3d as o3d
-    mesh = o3d.t.geometry.TriangleMesh()
-    mesh.vertex.positions = o3d.core.Tensor(np.asarray(vertices, dtype=np.float32))
-    mesh.triangle.indices = o3d.core.Tensor(np.asarray(faces, dtype=np.int32))
-    scene = o3d.t.geometry.RaycastingScene()
-    scene.add_triangles(mesh)
-    q = o3d.core.Tensor(np.asarray(points, dtype=np.float32))
-    return scene.compute_distance(q).numpy().astype(np.float64)
-
-
-def chamfer_distance(va, fa, vb, fb, n: int = 100000, seed: int = 0) -> dict:
-    """Mean symmetric Chamfer distance between two meshes (metres): the mean of the
-    two one-way means of point-to-surface distances from n area-uniform samples of
-    each surface to the other surface (exact distances, so the figure does not
-    depend on the sampling density). Also the one-way means and 95th percentiles."""
-    dab = point_mesh_distance(sample_surface(va, fa, n, seed), vb, fb)
-    dba = point_mesh_distance(sample_surface(vb, fb, n, seed + 1), va, fa)
-    return {"chamfer": 0.5 * (dab.mean() + dba.mean()), "a_to_b": dab.mean(), "b_to_a": dba.mean(),
-            "a_to_b_p95": float(np.percentile(dab, 95)), "b_to_a_p95": float(np.percentile(dba, 95))}

@@ -32,6 +32,7 @@ import numpy as np
 from . import draw
 from . import skeleton as sk
 from .errors import DepthPoseError
+from .geometry import vertex_normals
 from .progress import Progress
 from .results import COMPLETED_DIR, MODEL_PLY, RESULTS_JSON, RIG_JSON, read_mesh_ply, read_results
 
@@ -170,7 +171,7 @@ def evaluate_results(out_dir: Path, truth_dir: Path | None = None,
                      "convergence plot shows the start and the final E of each frame only")
     model = None
     if (out_dir / MODEL_PLY).is_file():
-        from .reconstruct import mesh_checks
+        from .geometry import mesh_checks
         v, fc = read_mesh_ply(out_dir / MODEL_PLY)
         model = dict(mesh_checks(v, fc), vertices=len(v), faces=len(fc))
     else:
@@ -416,14 +417,6 @@ def plot_energy(ev: Evaluation, plt=None, size=(720, 360)) -> np.ndarray:
 # ----------------------------------------------------------------------------------
 # overlays
 
-def _vertex_normals(v: np.ndarray, f: np.ndarray) -> np.ndarray:
-    fn = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
-    vn = np.zeros_like(v)
-    for k in range(3):
-        np.add.at(vn, f[:, k], fn)
-    return vn / np.maximum(np.linalg.norm(vn, axis=1, keepdims=True), 1e-12)
-
-
 def _distance_colours(d: np.ndarray) -> np.ndarray:
     """(N,) m -> (N, 3) uint8, green at 0 through yellow to red at DISTANCE_SCALE."""
     t = np.clip(np.asarray(d) / DISTANCE_SCALE, 0, 1)
@@ -477,7 +470,7 @@ def body_views(vertices: np.ndarray | None, faces: np.ndarray | None, data: np.n
                     (p - centre) @ np.cross(up, side_axis)
         if have_body:
             uv, z = proj(vertices)
-            n = _vertex_normals(vertices, faces) if faces is not None and len(faces) else \
+            n = vertex_normals(vertices, faces) if faces is not None and len(faces) else \
                 np.tile(up, (len(vertices), 1))
             light = -np.array([0.2, 0.3, 1.0]) if view == 0 else -np.cross(up, side_axis)
             draw.splat(panel, uv, draw.shade(n, (200, 200, 205), light), radius=1, depth=z)

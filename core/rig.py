@@ -8,6 +8,11 @@ import scipy.sparse as sp
 
 from . import skeleton as sk
 from . import skinning
+from .geometry import vertex_normals
+
+
+__all__ = ["Rig", "WEIGHT_KINDS", "build_rig", "compute_weights",
+           "vertex_normals"]   # vertex_normals: core.geometry's, fit.py imports it from here
 
 
 @dataclass(frozen=True)
@@ -30,18 +35,6 @@ class Rig:
     def posed_vertices(self, pose: sk.Pose) -> np.ndarray:
         """(V, 3) m: the complete body driven into ``pose``."""
         return skinning.pose_vertices(self.rest_vertices, self.weights, self.rest_joints, pose)
-
-
-def vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
-    """Area-weighted unit vertex normals (V, 3) of a triangle mesh (outward for a
-    consistently oriented closed mesh)."""
-    v = np.asarray(vertices, dtype=np.float64)
-    f = np.asarray(faces, dtype=np.int64)
-    face_n = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
-    normals = np.zeros_like(v)
-    for k in range(3):
-        np.add.at(normals, f[:, k], face_n)
-    return normals / np.maximum(np.linalg.norm(normals, axis=1, keepdims=True), 1e-12)
 
 
 WEIGHT_KINDS = ("bone_heat", "joint_contour")

@@ -306,7 +306,7 @@ def load_body_mesh(path: Path, up: np.ndarray) -> BodyMesh:
     vertices = vertices * scale
     import open3d as o3d
 
-    from .reconstruct import _largest_component
+    from .geometry import largest_component
 
     mesh = o3d.geometry.TriangleMesh(o3d.utility.Vector3dVector(vertices),
                                      o3d.utility.Vector3iVector(faces.astype(np.int32)))
@@ -315,7 +315,7 @@ def load_body_mesh(path: Path, up: np.ndarray) -> BodyMesh:
     mesh.remove_duplicated_triangles()
     mesh.remove_unreferenced_vertices()
     kept = len(mesh.vertices)
-    mesh = _largest_component(mesh)
+    mesh = largest_component(mesh)
     if len(mesh.vertices) < 0.9 * kept:
         notes.append(f"kept the largest part of the mesh ({len(mesh.vertices)} of {kept} "
                      "vertices); loose parts (hair cards, props, the floor) were left out")
@@ -344,7 +344,7 @@ def rig_from_mesh(body: BodyMesh, up: np.ndarray, front: np.ndarray, weights: st
     placed on a closed (Poisson) copy and the weights still computed on the mesh itself.
     Returns the rig in the mesh's frame."""
     from .embed import embed_skeleton
-    from .reconstruct import mesh_checks
+    from .geometry import mesh_checks
     from .rig import compute_weights
 
     axes = {"up": CAMERA_UP, "front": CAMERA_FRONT}
@@ -374,12 +374,12 @@ def closed_copy(vertices: np.ndarray, faces: np.ndarray, depth: int = 8):
     the faces' normals. Returns vertices (V', 3), faces (F', 3)."""
     import open3d as o3d
 
-    from .reconstruct import _largest_component, repair_closed
+    from .geometry import largest_component, repair_closed
 
     mesh = o3d.geometry.TriangleMesh(o3d.utility.Vector3dVector(vertices),
                                      o3d.utility.Vector3iVector(np.asarray(faces, np.int32)))
     mesh.compute_triangle_normals()
     cloud = mesh.sample_points_uniformly(number_of_points=60000, use_triangle_normal=True)
     out, _ = o3d.geometry.TriangleMesh.create_from_point_cloud_poisson(cloud, depth=depth)
-    out = _largest_component(out)
+    out = largest_component(out)
     return repair_closed(np.asarray(out.vertices).copy(), np.asarray(out.triangles, np.int64))

@@ -11,6 +11,7 @@ import scipy.sparse as sp
 from scipy.sparse.linalg import splu
 
 from . import skeleton as sk
+from .geometry import point_segment_distances
 
 
 def lbs(rest_vertices: np.ndarray, weights: sp.csr_matrix, rotations: np.ndarray,
@@ -75,15 +76,6 @@ def cotangent_laplacian(vertices: np.ndarray, faces: np.ndarray) -> tuple[sp.csr
     return lap.tocsr(), lumped
 
 
-def point_segment_distances(points: np.ndarray, starts: np.ndarray, ends: np.ndarray) -> np.ndarray:
-    """Distance of each point (N, 3) to each segment (S, 3)-(S, 3) -> (N, S) m."""
-    d = ends - starts                                               # (S, 3)
-    length2 = np.maximum(np.einsum("ij,ij->i", d, d), 1e-12)
-    t = np.clip(((points[:, None, :] - starts[None]) * d[None]).sum(-1) / length2, 0.0, 1.0)
-    closest = starts[None] + t[..., None] * d[None]
-    return np.linalg.norm(points[:, None, :] - closest, axis=-1)
-
-
 def _segment_table(joints: np.ndarray):
     """owners (S,), starts (S, 3), ends (S, 3) of the joints' weight segments."""
     return sk.weight_segments(joints)
@@ -127,7 +119,7 @@ def segment_visibility(vertices: np.ndarray, faces: np.ndarray, joints: np.ndarr
     inside the surface (along -normal). Uses open3d's ray casting. Returns (V, S) bool.
     """
     import open3d as o3d
-    from .rig import vertex_normals
+    from .geometry import vertex_normals
 
     v = np.asarray(vertices, dtype=np.float64)
     n = vertex_normals(v, faces) if normals is None else normals
@@ -198,7 +190,7 @@ def joint_contour_weights(vertices: np.ndarray, faces: np.ndarray, joints: np.nd
     implicit step, ``(A + smooth^2 L) w = A w0``; 0 to skip). vertices (V, 3) m,
     faces (F, 3), joints (18, 3) m. Returns CSR (V, 18), rows sum to 1.
     """
-    from .embed import cross_sections
+    from .geometry import cross_sections
 
     v = np.asarray(vertices, dtype=np.float64)
     joints = np.asarray(joints, dtype=np.float64)

@@ -23,8 +23,9 @@ import numpy as np
 import pytest
 
 from depth_pose.core import skeleton as sk
-from depth_pose.core.embed import cross_sections, embed_skeleton, line_hits
+from depth_pose.core.embed import embed_skeleton
 from depth_pose.core.errors import DepthPoseError
+from depth_pose.core.geometry import cross_sections, line_hits
 from depth_pose.core.synth import TrackerModel, synthetic_body, tracker_bias, tracker_skeleton
 
 #: (seed, height m, build, sex): thin/heavy, male/female.

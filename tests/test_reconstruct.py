@@ -15,6 +15,7 @@ import numpy as np
 import pytest
 
 from depth_pose.cli import main
+from depth_pose.core import geometry as G
 from depth_pose.core import reconstruct as R
 from depth_pose.core import synth
 from depth_pose.core.capture import open_capture, write_depth_png, write_intrinsics
@@ -60,7 +61,7 @@ def test_body_is_close_closed_and_reported(turn, body):
     capture, truth = turn
     result, _ = body
     rep = result.report
-    d = R.chamfer_distance(result.vertices, result.faces, truth.rest_vertices, truth.faces,
+    d = G.chamfer_distance(result.vertices, result.faces, truth.rest_vertices, truth.faces,
                            n=40000)
     assert d["chamfer"] < 0.005, d                     # issue 4: at most 5 mm
     assert rep.watertight and rep.edge_manifold and rep.vertex_manifold
@@ -118,7 +119,7 @@ def test_frames_without_person_or_out_of_turn_are_left_out(turn, tmp_path):
     assert len(rep.frames_used) == FRAMES - 5 and rep.watertight
     # still in the camera space of frame 0, found by running the turn back one step
     assert any("frame 0 is not usable" in w for w in rep.warnings)
-    d = R.chamfer_distance(result.vertices, result.faces, truth.rest_vertices, truth.faces,
+    d = G.chamfer_distance(result.vertices, result.faces, truth.rest_vertices, truth.faces,
                            n=20000)
     assert d["chamfer"] < 0.005
 
@@ -195,18 +196,18 @@ def test_select_frames():
 def test_mesh_checks_and_chamfer():
     v = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1.0]])
     f = np.array([[0, 2, 1], [0, 1, 3], [0, 3, 2], [1, 2, 3]])
-    ok = R.mesh_checks(v, f)
+    ok = G.mesh_checks(v, f)
     assert ok == dict(watertight=True, edge_manifold=True, vertex_manifold=True, components=1)
-    assert not R.mesh_checks(v, f[:3])["watertight"]
-    two = R.mesh_checks(np.concatenate([v, v + 3]), np.concatenate([f, f + 4]))
+    assert not G.mesh_checks(v, f[:3])["watertight"]
+    two = G.mesh_checks(np.concatenate([v, v + 3]), np.concatenate([f, f + 4]))
     assert two["components"] == 2
     flipped = f.copy()
     flipped[0] = flipped[0, ::-1]
-    assert not R.mesh_checks(v, flipped)["watertight"]          # not consistently oriented
-    assert R.chamfer_distance(v, f, v, f, n=5000)["chamfer"] < 1e-6
-    moved = R.chamfer_distance(v, f, v * 1.0 + [0, 0, 0], f, n=2000)["chamfer"]
+    assert not G.mesh_checks(v, flipped)["watertight"]          # not consistently oriented
+    assert G.chamfer_distance(v, f, v, f, n=5000)["chamfer"] < 1e-6
+    moved = G.chamfer_distance(v, f, v * 1.0 + [0, 0, 0], f, n=2000)["chamfer"]
     assert moved < 1e-6
-    shifted = R.chamfer_distance(v * 0.1, f, v * 0.1 + [0.002, 0, 0], f, n=5000)["chamfer"]
+    shifted = G.chamfer_distance(v * 0.1, f, v * 0.1 + [0.002, 0, 0], f, n=5000)["chamfer"]
     assert 0.0005 < shifted < 0.002
 
 
@@ -235,7 +236,7 @@ def test_repair_closes_a_pinched_surface():
     a library body in the living room: bench/bench_library.py reports watertightness.)"""
     import open3d as o3d
 
-    from depth_pose.core.reconstruct import mesh_checks, repair_closed
+    from depth_pose.core.geometry import mesh_checks, repair_closed
 
     s = o3d.geometry.TriangleMesh.create_sphere(radius=0.1, resolution=12)
     v1, f1 = np.asarray(s.vertices), np.asarray(s.triangles)

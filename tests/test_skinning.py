@@ -69,7 +69,7 @@ def surface_distance(a, b, faces):
     of the difference; sliding along the surface does not count)."""
     from scipy.spatial import cKDTree
 
-    from depth_pose.core.rig import vertex_normals
+    from depth_pose.core.geometry import vertex_normals
 
     def one_way(p, q):
         _, k = cKDTree(q).query(p)
