@@ -418,8 +418,8 @@ def fit_sequence(capture: Capture, rig, background, settings: PipelineSettings,
     for k, frame in enumerate(capture.poses):
         eta = "" if k == 0 else \
             f", ~{(time.perf_counter() - started) / k * (n - k):.0f} s left"
-        step(progress, k / max(n, 1), f"fitting frame {k + 1} of {n}{eta}",
-             f"cancelled after {k} of {n} frames")
+        if progress is not None and progress(k / max(n, 1), f"fitting frame {k + 1} of {n}{eta}"):
+            raise Cancelled(f"cancelled after {k} of {n} frames")
         t0 = time.perf_counter()
         depth_rel = capture.relative(frame.depth)
         if done and frame.index in done and settings.smooth <= 0:

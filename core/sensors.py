@@ -1,4 +1,5 @@
-"""Depth-camera presets: the one table of sensor intrinsics (name -> Intrinsics).
+"""The depth camera: :class:`Intrinsics` (the pinhole model every stage uses) and its
+presets, the one table of sensor intrinsics (name -> Intrinsics).
 
 Each preset is the depth image of one sensor mode as a capture's ``intrinsics.json``
 would hold it: size (px), focal lengths and principal point (px, OpenCV convention:
@@ -13,7 +14,58 @@ that instead.
 """
 from __future__ import annotations
 
-from .capture import KINECT_V2, Intrinsics
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class Intrinsics:
+    """Pinhole depth camera. Pixels, metres per stored unit, metres, frames/s."""
+
+    width: int = 512
+    height: int = 424
+    fx: float = 365.456
+    fy: float = 365.456
+    cx: float = 254.878
+    cy: float = 205.395
+    depth_scale: float = 0.001
+    depth_min: float = 0.5
+    depth_max: float = 4.5
+    fps: float = 30.0
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+    def pixel_rays(self) -> np.ndarray:
+        """(H, W, 2) float64: ((u - cx) / fx, (v - cy) / fy) per pixel; times depth = (x, y)."""
+        u = (np.arange(self.width) - self.cx) / self.fx
+        v = (np.arange(self.height) - self.cy) / self.fy
+        rays = np.empty((self.height, self.width, 2))
+        rays[..., 0] = u[None, :]
+        rays[..., 1] = v[:, None]
+        return rays
+
+    def back_project(self, depth_m: np.ndarray) -> np.ndarray:
+        """Camera-space points of every valid pixel.
+
+        depth_m: (H, W) metres, 0 = no reading. Returns (N, 3) float64 metres, row-major
+        pixel order.
+        """
+        v, u = np.nonzero(depth_m > 0)
+        z = depth_m[v, u].astype(np.float64)
+        return np.column_stack(((u - self.cx) * z / self.fx, (v - self.cy) * z / self.fy, z))
+
+    def project(self, points: np.ndarray) -> np.ndarray:
+        """(N, 3) camera-space metres -> (N, 2) pixel coordinates (u, v), float."""
+        points = np.asarray(points, dtype=np.float64)
+        z = points[:, 2]
+        return np.column_stack((points[:, 0] * self.fx / z + self.cx,
+                                points[:, 1] * self.fy / z + self.cy))
+
+
+#: The capture contract's default sensor (CAPTURE_FORMAT.md): a Kinect v2 at 512x424.
+KINECT_V2 = Intrinsics()
 
 # Azure Kinect depth camera: one factory calibration (the pyk4a test recording's
 # calibration.json; normalised cx 0.51297, cy 0.51692, fx 0.49278, fy 0.49290 of the
