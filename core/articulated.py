@@ -80,11 +80,6 @@ def point_jacobian(levers: np.ndarray) -> np.ndarray:
     return jac
 
 
-def rotation_angles(pose: sk.Pose) -> np.ndarray:
-    """Angle (18,) radians of each local rotation."""
-    return np.linalg.norm(Rotation.from_matrix(pose.rotations).as_rotvec(), axis=1)
-
-
 def _skew(v: np.ndarray) -> np.ndarray:
     """[v]_x for (..., 3) -> (..., 3, 3)."""
     out = np.zeros(v.shape[:-1] + (3, 3))

@@ -211,3 +211,53 @@ def synth_truth(synth_capture):
     from depth_pose.core import synth
 
     return synth.read_truth(synth_capture[1])
+
+
+# ---- the small captures several test files share (written once per session; a test that
+# breaks or edits one works on its own copy) ------------------------------------------------
+
+#: The command line's small capture: the synthetic body, seed 11, one turntable frame and
+#: three pose frames (about 3 s to write), fitted with its true rig (no reconstruction).
+SMALL_SEED = 11
+SMALL_POSES = 3
+
+
+def make_rig_folder(truth_dir: Path, out: Path) -> Path:
+    """A synthetic capture's true body and weights as a rig folder (rig.json, ...)."""
+    import scipy.sparse as sp
+
+    from depth_pose.core import rigfolder, synth
+    from depth_pose.core.rig import Rig
+
+    truth = synth.read_truth(truth_dir)
+    rig = Rig(rest_vertices=truth.rest_vertices, faces=truth.faces,
+              rest_joints=truth.rest_joints, weights=sp.csr_matrix(truth.weights))
+    rigfolder.write_rig_folder(out, rig, rigfolder.CAMERA_UP, rigfolder.CAMERA_FRONT)
+    return out
+
+
+@pytest.fixture(scope="session")
+def small_capture(tmp_path_factory):
+    """(capture folder, truth folder, rig folder) of the small capture (SMALL_SEED,
+    1 turntable + SMALL_POSES pose frames) and its true rig; read only."""
+    from depth_pose.core import synth
+
+    root = tmp_path_factory.mktemp("small")
+    cap, truth = synth.write_synthetic_capture(root / "cap", seed=SMALL_SEED,
+                                               turntable_frames=1, pose_frames=SMALL_POSES)
+    return cap, truth, make_rig_folder(truth, root / "rig")
+
+
+#: The inspection and report captures: seed 5, 16 turntable + 3 pose frames (about 5 s).
+FRAMES_SEED = 5
+
+
+@pytest.fixture(scope="session")
+def three_frames(tmp_path_factory):
+    """(capture folder, truth folder) of a small capture that inspect and evaluate each
+    copy and then break one pose frame of; read only."""
+    from depth_pose.core import synth
+
+    root = tmp_path_factory.mktemp("three_frames")
+    return synth.write_synthetic_capture(root / "cap", seed=FRAMES_SEED, turntable_frames=16,
+                                         pose_frames=3)

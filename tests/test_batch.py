@@ -17,25 +17,12 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import SMALL_POSES, make_rig_folder  # noqa: F401  (test_reliability's table)
 
 from depth_pose import cli
 from depth_pose.core import batch
 
-POSES = 3
-
-
-def make_rig_folder(truth_dir: Path, out: Path) -> Path:
-    """The synthetic capture's true body and weights as a rig folder (rig.json, ...)."""
-    import scipy.sparse as sp
-
-    from depth_pose.core import rigfolder, synth
-    from depth_pose.core.rig import Rig
-
-    truth = synth.read_truth(truth_dir)
-    rig = Rig(rest_vertices=truth.rest_vertices, faces=truth.faces,
-              rest_joints=truth.rest_joints, weights=sp.csr_matrix(truth.weights))
-    rigfolder.write_rig_folder(out, rig, rigfolder.CAMERA_UP, rigfolder.CAMERA_FRONT)
-    return out
+POSES = SMALL_POSES
 
 
 def lengthen(capture: Path, frames: int, out: Path) -> Path:
@@ -53,14 +40,10 @@ def lengthen(capture: Path, frames: int, out: Path) -> Path:
 
 
 @pytest.fixture(scope="session")
-def small(tmp_path_factory):
-    """(capture folder, rig folder): 1 turntable + 3 pose frames, about 3 s to write."""
-    from depth_pose.core import synth
-
-    root = tmp_path_factory.mktemp("batchsrc")
-    cap, truth = synth.write_synthetic_capture(root / "cap", seed=11, turntable_frames=1,
-                                               pose_frames=POSES)
-    return cap, make_rig_folder(truth, root / "rig")
+def small(small_capture):
+    """(capture folder, rig folder): conftest's small capture (1 turntable + 3 pose
+    frames) and its true rig."""
+    return small_capture[0], small_capture[2]
 
 
 @pytest.fixture(scope="session")

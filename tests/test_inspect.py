@@ -8,18 +8,20 @@ from PIL import Image
 
 
 @pytest.fixture(scope="session")
-def capture_with_empty_frame(tmp_path_factory):
-    """A small synthetic capture (seed 5, 16 turntable + 3 pose frames, about 5 s) whose
+def capture_with_empty_frame(three_frames, tmp_path_factory):
+    """A copy of conftest's ``three_frames`` capture (16 turntable + 3 pose frames) whose
     pose frame 1 shows the room without the person: where the truth labels frame 1's
     body, the reading of frame 0 or 2 where their body is not (the room behind a subject
     who moves; 0 where every frame has the body), the other pixels as they were.
     Returns (capture, truth folder, body mask of pose 0)."""
+    import shutil
+
     from depth_pose.core import synth
     from depth_pose.core.capture import open_capture, write_depth_png
 
-    root = tmp_path_factory.mktemp("inspect")
-    cap, truth_dir = synth.write_synthetic_capture(root / "cap", seed=5, turntable_frames=16,
-                                                   pose_frames=3)
+    cap = tmp_path_factory.mktemp("inspect") / "cap"
+    shutil.copytree(three_frames[0], cap)
+    truth_dir = three_frames[1]
     truth = synth.read_truth(truth_dir)
     c = open_capture(cap)
     depths = np.stack([c.depth(f) for f in c.poses])

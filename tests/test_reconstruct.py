@@ -205,10 +205,21 @@ def test_mesh_checks_and_chamfer():
     flipped[0] = flipped[0, ::-1]
     assert not G.mesh_checks(v, flipped)["watertight"]          # not consistently oriented
     assert G.chamfer_distance(v, f, v, f, n=5000)["chamfer"] < 1e-6
-    moved = G.chamfer_distance(v, f, v * 1.0 + [0, 0, 0], f, n=2000)["chamfer"]
-    assert moved < 1e-6
-    shifted = G.chamfer_distance(v * 0.1, f, v * 0.1 + [0.002, 0, 0], f, n=5000)["chamfer"]
-    assert 0.0005 < shifted < 0.002
+    # a unit cube moved 2 mm along x: its two faces across the move lie 2 mm from the
+    # other cube's, the four along it on the other's planes (0, but for a 2 mm strip),
+    # so each one-way mean is 2/6 mm = 0.333 mm
+    cv = np.array([[x, y, z] for x in (0, 1.0) for y in (0, 1.0) for z in (0, 1.0)])
+    cf = np.array([[0, 1, 3], [0, 3, 2], [4, 6, 7], [4, 7, 5], [0, 4, 5], [0, 5, 1],
+                   [2, 3, 7], [2, 7, 6], [0, 2, 6], [0, 6, 4], [1, 5, 7], [1, 7, 3]])
+    assert G.mesh_checks(cv, cf)["watertight"]
+    moved = G.chamfer_distance(cv, cf, cv + [0.002, 0, 0], cf, n=20000)
+    assert moved["chamfer"] == pytest.approx(0.002 / 3, rel=0.05), moved
+    assert moved["a_to_b_p95"] == pytest.approx(0.002, rel=0.01)      # the two faces across
+    # moved and moved back (a quarter turn about the cube's vertical axis maps it onto
+    # itself): no distance left
+    turn = np.array([[0, -1.0, 0], [1.0, 0, 0], [0, 0, 1.0]])
+    back = ((cv + [0.002, 0, 0]) - [0.502, 0.5, 0.5]) @ turn.T + [0.5, 0.5, 0.5]
+    assert G.chamfer_distance(cv, cf, back, cf, n=5000)["chamfer"] < 1e-6
 
 
 def _empty_room(truth, intrinsics) -> np.ndarray:

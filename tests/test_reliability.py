@@ -253,17 +253,13 @@ def outcome(before: dict, out: Path) -> str:
 
 
 @pytest.fixture(scope="session")
-def bad_setup(tmp_path_factory):
-    """(capture, rig, an earlier results folder) from test_batch's small capture."""
-    from test_batch import make_rig_folder
-
+def bad_setup(small_capture, tmp_path_factory):
+    """(capture, rig, an earlier results folder) from conftest's small capture (the
+    cases break copies of it)."""
     from depth_pose import cli
-    from depth_pose.core import synth
 
     base = tmp_path_factory.mktemp("badsrc")
-    cap, truth = synth.write_synthetic_capture(base / "cap", seed=11, turntable_frames=1,
-                                               pose_frames=3)
-    rig = make_rig_folder(truth, base / "rig")
+    cap, _, rig = small_capture
     earlier = base / "earlier"
     assert cli.main(["fit", str(cap), "--out", str(earlier), "--rig", str(rig), "--no-scene",
                      "--quiet"]) == 0

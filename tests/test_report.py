@@ -12,16 +12,18 @@ from PIL import Image
 
 
 @pytest.fixture(scope="session")
-def fitted(tmp_path_factory):
-    """(capture, truth, results) of a small synthetic capture (seed 5, 16 turntable + 3
-    pose frames) fitted once, pose frame 1 blanked (all zeros) so it fails (about 12 s)."""
+def fitted(three_frames, tmp_path_factory):
+    """(capture, truth, results) of a copy of conftest's ``three_frames`` capture (16
+    turntable + 3 pose frames) fitted once, pose frame 1 blanked (all zeros) so it fails
+    (about 12 s)."""
+    import shutil
+
     from depth_pose import cli
-    from depth_pose.core import synth
     from depth_pose.core.capture import open_capture, write_depth_png
 
     root = tmp_path_factory.mktemp("report")
-    cap, truth = synth.write_synthetic_capture(root / "cap", seed=5, turntable_frames=16,
-                                               pose_frames=3)
+    cap, truth = root / "cap", three_frames[1]
+    shutil.copytree(three_frames[0], cap)
     c = open_capture(cap)
     write_depth_png(c.poses[1].depth, np.zeros((c.intrinsics.height, c.intrinsics.width)),
                     c.intrinsics)
