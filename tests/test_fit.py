@@ -13,6 +13,7 @@ from depth_pose.core import correspond, fit, procrustes, skinning
 from depth_pose.core import skeleton as sk
 from depth_pose.core.synth import body as sb
 from depth_pose.core.capture import KINECT_V2
+from depth_pose.core.errors import DepthPoseError
 from depth_pose.core.rig import Rig, vertex_normals
 
 
@@ -145,7 +146,7 @@ def test_starts_from_a_partial_tracker_and_from_nothing(rigs):
     # from the rest pose placed on the points: the torso lands within a few centimetres
     torso = [sk.JOINT_INDEX[n] for n in ("ShoulderCenter", "Spine", "HipCenter")]
     assert _mpjpe(result.joints[torso], true_joints[torso]) < 60
-    with pytest.raises(Exception, match="too few"):
+    with pytest.raises(DepthPoseError, match="too few"):
         choose_start(fm, data[:10], KINECT_V2, None, None, settings)
 
 

@@ -24,6 +24,10 @@ from depth_pose.core.results import read_mesh_ply
 FRAME_KEYS = {"frame", "depth", "joints", "init_joints", "rmse_init_m", "rmse_m", "iterations",
               "converged", "seconds"}
 OPTIONAL_KEYS = {"notes", "energies_m2"}          # results.FrameResult: what the user should know
+#: Bars on each frame's RMSE (m) of the default fit: measured 18.7-45.1 mm at the start
+#: and 6.8-14.3 mm after the fit (held-out dev_teen, 7 poses); a third of margin.
+RMSE_INIT_MAX = 0.060
+RMSE_MAX = 0.020
 CORRUPT, EMPTY = 4, 6               # pose frames broken in the second capture (not 0-2:
                                     # those also give the background planes)
 
@@ -82,7 +86,9 @@ def test_results_json_has_the_contracts_layout(fitted, results_json):
         for key in ("joints", "init_joints"):
             assert list(f[key]) == list(sk.JOINT_NAMES)
             assert all(p is not None and len(p) == 3 for p in f[key].values())
-        assert 0 < f["rmse_m"] <= f["rmse_init_m"] < 0.2
+        # measured on held-out dev_teen: start 18.7-45.1 mm, fit 6.8-14.3 mm (mean 10.0)
+        assert 0 < f["rmse_m"] <= f["rmse_init_m"] < RMSE_INIT_MAX
+        assert f["rmse_m"] < RMSE_MAX
         assert isinstance(f["iterations"], int) and f["iterations"] >= 1
         assert isinstance(f["converged"], bool)
         assert 0 < f["seconds"] < fitted[1].seconds
@@ -376,3 +382,84 @@ def test_an_8_bit_frame_is_one_error_entry_not_a_stopped_run(library_capture, tm
     assert report.fitted == LIBRARY_POSES - 1
     recon = json.loads((tmp_path / "out" / "reconstruction.json").read_text(encoding="utf-8"))
     assert "depth_0003.png" in json.dumps(recon)
+
+
+# ---- the paper solver and --smooth through the pipeline (fit --rig: no reconstruction) ----
+
+#: Pose frames of the short capture the solver and smoothing runs fit (the first three
+#: of the library capture: standard, arms_up, reach_forward).
+SHORT_POSES = 3
+#: The paper solver's worst frame (mean joint error, mm) on them. Measured on held-out
+#: dev_teen: start 40.1 / 25.0 / 57.8 -> paper 27.3 / 15.8 / 51.1 (reach_forward: the free
+#: transforms stretch a bone by 81 mm), the articulated solver 23.3 / 15.2 / 15.3.
+PAPER_MAX_MM = 60.0
+
+
+@pytest.fixture(scope="session")
+def short_capture(library_capture, tmp_path_factory):
+    """The library capture's first SHORT_POSES pose frames, without turntable/."""
+    capture = tmp_path_factory.mktemp("short") / "cap"
+    (capture / "poses").mkdir(parents=True)
+    shutil.copy(library_capture[0] / "intrinsics.json", capture)
+    for k in range(SHORT_POSES):
+        for name in (f"depth_{k:04d}.png", f"skeleton_{k:04d}.json"):
+            if (library_capture[0] / "poses" / name).is_file():
+                shutil.copy(library_capture[0] / "poses" / name, capture / "poses" / name)
+    return capture
+
+
+def _frames(out):
+    return json.loads((out / "results.json").read_text(encoding="utf-8"))["frames"]
+
+
+def test_paper_solver_through_the_pipeline(fitted, short_capture, library_truth, tmp_path,
+                                           capsys):
+    """``--solver paper`` (free per-bone transforms, paper 3.3): every frame fitted and
+    better than its start, the completed bodies are the rig under the free transforms
+    (not a posed skeleton), and the joints land near the truth."""
+    from depth_pose.core.skinning import lbs
+
+    out = tmp_path / "out"
+    code, report = _fit([short_capture, "--out", out, "--rig", fitted[0], "--solver", "paper"])
+    assert code == 0 and report.fitted == SHORT_POSES
+    rig = report.rig
+    start, end = [], []
+    for entry, fit in zip(_frames(out), report.fits):
+        assert fit.free_transforms is not None, entry["frame"]
+        cv, _ = read_mesh_ply(out / "completed" / f"frame_{entry['frame']:04d}.ply")
+        expected = lbs(rig.rest_vertices, rig.weights, *fit.free_transforms)
+        assert np.abs(cv - expected).max() < 1e-5                        # float32 PLY
+        assert np.abs(cv - rig.posed_vertices(fit.pose)).max() > 1e-3   # not the skeleton's
+        assert 0 < entry["rmse_m"] <= entry["rmse_init_m"]
+        truth = library_truth.pose_joints[entry["frame"]]
+        start.append(_mpjpe_mm(list(entry["init_joints"].values()), truth))
+        end.append(_mpjpe_mm(list(entry["joints"].values()), truth))
+    with capsys.disabled():
+        print(f"\n  paper solver vs truth: start {np.round(start, 1)} -> {np.round(end, 1)} mm")
+    assert np.all(np.array(end) < np.array(start)), (np.round(start, 1), np.round(end, 1))
+    assert max(end) < PAPER_MAX_MM, np.round(end, 1)
+
+
+def test_smooth_through_the_pipeline(fitted, short_capture, tmp_path):
+    """``--smooth 5`` reaches the fit through the command line: the run's settings record
+    it (a resume must use the same), every entry notes the cleaning, and the data guard
+    holds. These three frames are three different poses (standard, arms up, reach
+    forward), far beyond what a 5 Hz filter at 30 fps lets through: filtering them would
+    lose the data, so the guard steps all the way back (measured: "0 of the filter's
+    step kept" on each) and the joints are the plain fit's. The filter on a real motion:
+    tests/test_temporal.py."""
+    plain_out, smooth_out = tmp_path / "plain", tmp_path / "smooth"
+    code, _ = _fit([short_capture, "--out", plain_out, "--rig", fitted[0]])
+    assert code == 0
+    code, smooth = _fit([short_capture, "--out", smooth_out, "--rig", fitted[0], "--smooth",
+                         "5"])
+    assert code == 0 and smooth.fitted == SHORT_POSES
+    state = json.loads((smooth_out / "fit_state.json").read_text(encoding="utf-8"))
+    assert state["settings"]["smooth"] == 5.0
+    for a, b in zip(_frames(plain_out), _frames(smooth_out)):
+        assert FRAME_KEYS <= set(b)
+        assert b["notes"][-1] == "motion cleaned (5 Hz), 0 of the filter's step kept " \
+                                 "(the data fitted worse)", b["notes"]
+        assert b["rmse_m"] <= a["rmse_m"] * (1 + pipeline.SMOOTH_RMSE_SLACK)
+        gap = _mpjpe_mm(list(a["joints"].values()), list(b["joints"].values()))
+        assert gap < 1e-3, (a["frame"], gap)                  # results.json keeps 1 um
