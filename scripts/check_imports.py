@@ -206,6 +206,29 @@ def check(root: Path, package: str | None = None) -> Findings:
                     tuple(sorted(unknown)))
 
 
+def levels(findings: Findings, prefix: str = "core") -> dict[str, int]:
+    """Each module under ``prefix`` -> its level: 0 imports no other module there, n
+    imports only modules of lower levels (the longest import chain below it). The
+    modules of a circle share one level."""
+    mods = [m for m in findings.modules if _under(m, prefix)]
+    comp = {}
+    for c in strongly_connected(mods, [(a, b) for a, b in findings.edges
+                                       if a in mods and b in mods]):
+        for m in c:
+            comp[m] = tuple(c)
+    below: dict[tuple, set] = {c: set() for c in comp.values()}
+    for a, b in findings.edges:
+        if a in comp and b in comp and comp[a] != comp[b]:
+            below[comp[a]].add(comp[b])
+    level: dict[tuple, int] = {}
+
+    def of(c):
+        if c not in level:
+            level[c] = 1 + max((of(d) for d in below[c]), default=-1)
+        return level[c]
+    return {m: of(c) for m, c in comp.items()}
+
+
 def _label(module: str) -> str:
     return module or "__init__"
 
@@ -218,6 +241,12 @@ def format_report(findings: Findings) -> str:
     lines.append(f"upward imports: {len(findings.upward)}")
     for a, b, la, lb in findings.upward:
         lines.append(f"  {_label(a)} (layer {la}) imports {_label(b)} (layer {lb})")
+    by_level: dict[int, list[str]] = {}
+    for m, lv in levels(findings).items():
+        by_level.setdefault(lv, []).append(m.removeprefix("core."))
+    lines.append("core, by level (each imports only lower levels):")
+    for lv in sorted(by_level):
+        lines.append(f"  {lv}: " + " ".join(sorted(by_level[lv])))
     if findings.unknown:
         lines.append("modules in no layer (add them to LAYERS): "
                      + ", ".join(_label(m) for m in findings.unknown))
