@@ -634,3 +634,25 @@ def test_truncated_recordings_say_so(tmp_path, capsys):
     (tmp_path / "cut.bag").write_bytes(BAG.read_bytes()[: 700_000])
     code, _, err = _run(capsys, "import", tmp_path / "cut.bag", "--out", tmp_path / "cap2")
     assert code == 1 and len(err.strip().splitlines()) == 1 and "rosbag reindex" in err
+
+
+def test_import_reports_progress_and_cancels_writing_nothing(tmp_path):
+    """The import takes the one progress callback (core/progress.py): a message per
+    frame, and True stops it with Cancelled, leaving no capture folder behind."""
+    from depth_pose.core.errors import Cancelled
+
+    src = tmp_path / "kinect1"
+    src.mkdir()
+    for i in range(3):
+        Image.fromarray(_frame_mm(i, 640, 480)).save(src / f"depth_{i:04d}.png")
+    calls = []
+    import_source(src, tmp_path / "cap", sensor="kinect_v1",
+                  progress=lambda f, m: calls.append((f, m)) and False)
+    assert [m for _, m in calls] == [f"poses: frame {k} (depth_{k - 1:04d}.png)"
+                                     for k in (1, 2, 3)], calls
+    assert all(0.0 <= f <= 1.0 for f, _ in calls)
+    with pytest.raises(Cancelled, match="nothing was written"):
+        import_source(src, tmp_path / "cancelled", sensor="kinect_v1",
+                      progress=lambda f, m: "frame 2" in m)
+    assert not (tmp_path / "cancelled").exists()
+    assert not list(tmp_path.glob(".cancelled.importing*"))

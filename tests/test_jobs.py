@@ -7,9 +7,8 @@ import time
 
 import pytest
 
-from depth_pose.core.errors import DepthPoseError
+from depth_pose.core.errors import Cancelled, DepthPoseError
 from depth_pose.core.jobs import Job, run_sync
-from depth_pose.core.errors import Cancelled
 
 
 def _count(n, step=0.0, progress=None):
@@ -68,3 +67,20 @@ def test_start_twice_and_run_sync():
     calls = []
     run_sync(_count, 2, progress=lambda f, m: calls.append(m) or False)
     assert calls == ["step 1 of 2", "step 2 of 2", "done"]
+
+
+def test_progress_parts_and_step():
+    """core/progress.py: a part of the work reports on its share of the whole (clipped),
+    and ``step`` turns a True from the callback into Cancelled."""
+    from depth_pose.core.progress import no_progress, step, sub_progress
+
+    seen = []
+    part = sub_progress(lambda f, m: seen.append((round(f, 6), m)) or False, 0.4, 0.5)
+    assert part(0.0, "a") is False and part(0.5, "b") is False and part(2.0, "c") is False
+    assert seen == [(0.4, "a"), (0.45, "b"), (0.5, "c")]
+    assert sub_progress(None, 0.0, 1.0)(0.3, "nobody listens") is False
+    assert no_progress(0.5, "x") is False
+    step(None, 0.5, "no callback", "never raised")
+    step(lambda f, m: False, 0.5, "go on", "never raised")
+    with pytest.raises(Cancelled, match="stopped here"):
+        step(sub_progress(lambda f, m: f > 0.44, 0.4, 0.5), 0.5, "half", "stopped here")
