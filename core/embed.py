@@ -332,6 +332,10 @@ ARM_MAX_JUMP = 0.03
 UPPER_ARM_BAND = (0.10, 0.01)
 UPPER_ARM_FALLBACK = 0.6
 WRIST_BAND = (0.07, 0.14)
+#: A tracker joint farther (m) than this from the embedded one is named in the notes:
+#: beyond a Kinect v2 tracker's usual error (up to 10 cm at the ankles, Wang et al.
+#: 2015, as CleanSettings.skeleton_trim), so worth a look.
+TRACKER_FAR = 0.10
 #: A tracker joint standing in for an arm is moved to the centre of the arm's
 #: cross-section within ARM_SNAP H (an arm's radius, with the tracker's error).
 ARM_SNAP = 0.06
@@ -800,9 +804,10 @@ def embed_skeleton(vertices: np.ndarray, faces: np.ndarray,
     terr = None
     if tracker is not None:
         terr = np.linalg.norm(tracker - joints, axis=1)
-        bad = [sk.JOINT_NAMES[k] for k in np.nonzero(terr > 0.10)[0]]
+        bad = [sk.JOINT_NAMES[k] for k in np.nonzero(terr > TRACKER_FAR)[0]]
         if bad:
-            notes.append("tracker joints more than 10 cm from the body's: " + ", ".join(bad))
+            notes.append(f"tracker joints more than {100 * TRACKER_FAR:.0f} cm from the "
+                         "body's: " + ", ".join(bad))
     return EmbedResult(joints=joints, frame=frame, report=report, tracker_error_m=terr,
                        notes=tuple(notes))
 
