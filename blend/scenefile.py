@@ -20,13 +20,13 @@ def save_fit_scene(path, report, capture_dir="", out_dir="") -> str:
     frame 1 + k; failed frames skipped) and the frame range. Replaces the open file's
     data (headless use). Returns the path written.
     """
-    from ..core import stages
+    from ..core import world
 
     path = Path(path)
     bpy.ops.wm.read_homefile(use_empty=True)
     context = bpy.context
     scene = context.scene
-    objects = _rig.build_rig(context, report.rig, stages.floor_transform(report.floor_plane))
+    objects = _rig.build_rig(context, report.rig, world.floor_transform(report.floor_plane))
     fitted = {k: (fit.pose, fit.rmse) for k, fit in enumerate(report.fits) if fit is not None}
     if fitted:
         keys.key_fits(scene, objects.armature, fitted, first_frame=1, replace_all=True,

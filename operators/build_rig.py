@@ -54,7 +54,7 @@ class DEPTHPOSE_OT_build_rig(JobOperator, bpy.types.Operator):
 
     def start(self, context):
         from .. import blend, prefs
-        from ..core import stages
+        from ..core import pipeline
         from ..core.errors import DepthPoseError
         from . import session
 
@@ -71,7 +71,7 @@ class DEPTHPOSE_OT_build_rig(JobOperator, bpy.types.Operator):
             self._from_mesh = obj.name
             self._label = f"{obj.name}, {s.weights.replace('_', ' ')}, up to " \
                           f"{s.max_influences} bones per vertex"
-            return Call(stages.make_rig_from_mesh, (vertices, faces, (0.0, 0.0, 1.0),
+            return Call(pipeline.make_rig_from_mesh, (vertices, faces, (0.0, 0.0, 1.0),
                                                     (0.0, -1.0, 0.0)),
                         dict(weights=s.weights, max_influences=s.max_influences))
         cache = session.get(context.scene)
@@ -87,7 +87,7 @@ class DEPTHPOSE_OT_build_rig(JobOperator, bpy.types.Operator):
         if capture is not None and not capture.is_dir():
             capture = None
         self._label = f"{s.weights.replace('_', ' ')}, up to {s.max_influences} bones per vertex"
-        return Call(stages.make_rig, (vertices, faces),
+        return Call(pipeline.make_rig, (vertices, faces),
                     dict(capture_dir=capture, weights=s.weights, max_influences=s.max_influences))
 
     def finish(self, context, built):

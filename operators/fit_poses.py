@@ -22,7 +22,7 @@ class DEPTHPOSE_OT_fit_poses(JobOperator, bpy.types.Operator):
 
     def start(self, context):
         from .. import blend, prefs
-        from ..core import stages
+        from ..core import pipeline
         from ..core.errors import DepthPoseError
         from ..core.fit import FitSettings
         from ..core.pipeline import PipelineSettings
@@ -52,7 +52,7 @@ class DEPTHPOSE_OT_fit_poses(JobOperator, bpy.types.Operator):
         self._out = "" if out_dir is None else str(out_dir)
         fit = FitSettings(solver=s.solver, correspondences=s.correspondences,
                           max_iterations=s.max_iterations)
-        return Call(stages.fit_poses, (_common.capture_folder(context), rig),
+        return Call(pipeline.fit_poses, (_common.capture_folder(context), rig),
                     dict(settings=PipelineSettings(fit=fit), frames=frames, out_dir=out_dir,
                          overwrite=s.replace_results or ours))
 

@@ -66,10 +66,9 @@ def read_clouds(folder: Path, stride: int, transform=None, progress=None) -> Clo
     frame's points on the ``stride`` grid, and (``transform`` None) place them by the
     capture's own floor. progress(fraction, message) -> True cancels."""
     from .. import blend
-    from ..core import stages
+    from ..core import pipeline, world
     from ..core.capture import open_capture
-    from ..core.errors import DepthPoseError
-    from .jobs import cancelled_types
+    from ..core.errors import Cancelled, DepthPoseError
 
     converted = 0
     if folder.is_file() or folder.is_dir() and not _is_capture(folder):
@@ -86,11 +85,11 @@ def read_clouds(folder: Path, stride: int, transform=None, progress=None) -> Clo
     for i, (sequence, frame) in enumerate(frames):
         if progress is not None and progress(i / len(frames), f"reading frame {i + 1} of "
                                                               f"{len(frames)}"):
-            raise cancelled_types()[0](f"import cancelled after {i} of {len(frames)} frames")
+            raise Cancelled(f"import cancelled after {i} of {len(frames)} frames")
         clouds[sequence].append((frame.index,
                                  blend.clouds.frame_points_camera(capture, frame, stride)))
     if transform is None:   # the scene has no rig or scan yet: the capture's own floor
-        transform = stages.floor_transform(stages.capture_floor(capture))
+        transform = world.floor_transform(pipeline.capture_floor(capture))
     return Clouds(folder=folder, converted=converted, turntable=clouds["turntable"],
                   poses=clouds["poses"], transform=np.asarray(transform, np.float64))
 

@@ -20,7 +20,7 @@ class DEPTHPOSE_OT_reconstruct_body(JobOperator, bpy.types.Operator):
 
     def start(self, context):
         from .. import prefs
-        from ..core import stages
+        from ..core import pipeline
         from ..core.reconstruct import ReconstructSettings
 
         prefs.ensure_defaults(context)
@@ -30,17 +30,17 @@ class DEPTHPOSE_OT_reconstruct_body(JobOperator, bpy.types.Operator):
             target_vertices=s.reconstruct_vertices or None,
             voxel_size=s.voxel_mm / 1000.0)
         self._source = str(_common.capture_folder(context))
-        return Call(stages.reconstruct, (_common.capture_folder(context), settings))
+        return Call(pipeline.reconstruct, (_common.capture_folder(context), settings))
 
     def finish(self, context, body):
         from .. import blend
-        from ..core import stages
+        from ..core import world
         from . import session
 
         token = session.new_token()
         rep = body.report
         blend.scan.build_scan(context, body.vertices, body.faces,
-                              stages.floor_transform(body.floor), floor=body.floor,
+                              world.floor_transform(body.floor), floor=body.floor,
                               watertight=rep.watertight, frames_used=rep.frames_used,
                               source=self._source, token=token)
         cache = session.get(context.scene)

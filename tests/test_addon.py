@@ -268,7 +268,7 @@ def test_import_capture_is_a_job_whose_cancel_is_recognised_by_type(bpy, addon, 
         return len(seen) > 2                    # Esc after two frames
     with pytest.raises(errors.DepthPoseError) as info:
         imp.read_clouds(capture_dir, 4, progress=progress)
-    assert isinstance(info.value, jobs.cancelled_types())
+    assert isinstance(info.value, errors.Cancelled)
     assert "after 2 of 5 frames" in str(info.value)
     reports = []
     op = type("Op", (), {"bl_label": "Import Capture",
