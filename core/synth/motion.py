@@ -83,7 +83,14 @@ def _squat(b: PoseBuilder, t, p):
     b.upper_body((1.0, 0, 0), 30 * d)
     for s, g in (("Left", 1), ("Right", -1)):
         thigh = (1 - d) * down + d * np.array([0.14, -0.45, 0.88])
+        thigh = thigh / np.linalg.norm(thigh)
         shank = (1 - d) * down + d * np.array([0.02, -0.93, -0.36])
+        # the knees go out and the shank comes back in: the ankle keeps its sideways place
+        # (a planted foot does not slide; the root offset keeps the mean of the two)
+        l1 = np.linalg.norm(b.rest[J["Knee" + s]] - b.rest[J["Hip" + s]])
+        l2 = np.linalg.norm(b.rest[J["Ankle" + s]] - b.rest[J["Knee" + s]])
+        sx = -l1 * thigh[0] / l2
+        shank = np.array([sx, *(shank[1:] * np.sqrt(1 - sx * sx) / np.linalg.norm(shank[1:]))])
         b.aim("Hip" + s, _lr(thigh, g))
         b.aim("Knee" + s, _lr(shank, g))
         b.flat_foot(s)
