@@ -86,6 +86,10 @@ def add_fit_arguments(parser: argparse.ArgumentParser) -> None:
                         help="clean the motion of a sequence: remove jitter above this "
                              "frequency (Hz, at the capture's fps; 5 recommended; 0 = off, "
                              "default); a cleaned pose never fits the depth more than 3%% worse")
+    parser.add_argument("--feet", action="store_true",
+                        help="feet on the floor: a foot that stands on the floor found in the "
+                             "pose frames (sole within 3 cm, nearly still) is held still on it "
+                             "by leg IK, bone lengths kept; contact spans go to results.json")
     parser.add_argument("--no-scene", action="store_true",
                         help="do not write OUT/scene.blend (written where bpy is importable)")
     parser.add_argument("--quiet", action="store_true", help="no progress lines")
@@ -103,7 +107,8 @@ def pipeline_settings(args):
         if args.max_iterations < 1:
             raise SystemExit(f"{PROG} fit: --max-iterations must be at least 1")
         fit = replace(fit, max_iterations=args.max_iterations)
-    return PipelineSettings(fit=fit, weights=args.weights, smooth=args.smooth)
+    return PipelineSettings(fit=fit, weights=args.weights, smooth=args.smooth,
+                            feet=bool(getattr(args, "feet", False)))
 
 
 def _add_fit_parser(sub) -> None:
@@ -526,7 +531,8 @@ def _add_batch_parser(sub) -> None:
     bat.add_argument("--max-iterations", type=int, default=None, metavar="N", help="as for fit")
     bat.add_argument("--weights", choices=("bone_heat", "joint_contour"), default="bone_heat",
                      help="as for fit")
-    bat.add_argument("--smooth", type=float, default=0.0, metavar="FRAMES", help="as for fit")
+    bat.add_argument("--smooth", type=float, default=0.0, metavar="HZ", help="as for fit")
+    bat.add_argument("--feet", action="store_true", help="as for fit")
     bat.add_argument("--quiet", action="store_true", help="no line per finished capture")
     bat.set_defaults(run=_cmd_batch)
 

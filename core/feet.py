@@ -46,6 +46,11 @@ CONTACT_BAND = 0.03
 #: the other frames. 0.3 m/s kept every detection right (precision 1.00) and found
 #: 89% of the planted frames (0.15 m/s, the truth's own 5 mm/frame: 71%).
 CONTACT_SPEED = 0.3
+#: A sole this far (m) below the floor stands on it whatever its speed: no foot can
+#: be there, so the fit has lost it (a calibration squat's fitted feet sank 2-6 cm
+#: through the floor, fast); 1 cm is twice the planted soles' spread below the floor
+#: on the calibration videos.
+CONTACT_SINK = 0.01
 #: A contact shorter than this (s) is noise, not a step (a stance lasts >= 0.3 s even
 #: in running, Novacheck 1998); gaps shorter than it between two contacts of one
 #: foot are closed (a one-frame speed spike in a stance).
@@ -53,14 +58,27 @@ MIN_CONTACT_SECONDS = 0.1
 #: The plant blends in before a span and out after it over this time (s): heel
 #: strike to foot flat and heel off to toe off each take ~0.1 s of a gait cycle.
 BLEND_SECONDS = 0.1
-#: The IK bends a knee at most this much (deg) more than the fit did; beyond it the
-#: ankle stops short of its plant. Near full extension a few mm less reach swing the
-#: knee far (3 mm bends a straight 0.85 m leg 8 deg, the knee moves 35 mm: a "knee
-#: pop"), while the fit's knee angle is good to about a degree (its knee and ankle
-#: are 5-7 mm off over a 0.4 m shank on the calibration videos). Swept on three
-#: calibration videos (curvy march, lanky march, tall-thin wave; true rig): 6, 3, 1.5,
-#: 0.75 deg gave MPJPE 7.47, 7.33, 7.21, 7.17 mm and the same sliding (1.3 mm/frame).
-MAX_EXTRA_FLEXION_DEG = 1.5
+#: The IK changes a planted knee's angle by at most this much (deg) from the fit's;
+#: the ankle then stops short of its plant along the leg (for a standing leg: a mm up
+#: or down, never sideways). Near full extension a mm of reach swings the knee far
+#: (3 mm bends a straight 0.85 m leg 8 deg and moves the knee 35 mm: a "knee pop"), and
+#: the hip's 1-2 mm jitter made planted knees jump 10-40 mm/frame^2. Swept on the six
+#: calibration videos (true rig, --smooth 5): an extra flexion only of 1.5 deg gave MPJPE
+#: 12.04 mm, acceleration error 2.45 mm/frame^2; +-1.5, +-0.5, 0 deg gave 11.82 / 2.10,
+#: 11.76 / 2.03, 11.78 / 2.02, sliding 0.94 mm/frame for all.
+MAX_KNEE_CHANGE_DEG = 0.5
+#: A planted foot whose sole plane tilts more than this (deg) off the floor is a foot
+#: the fit lost (a calibration squat's foot pointed 60 deg up, its toe joint 19 cm
+#: off) and is laid flat. In stance the foot is flat (heel strike's 20-25 deg fall in
+#: the blend, not the span); the rest sole plane is known to ~3 deg only (the rest
+#: body's head over its feet, 2.8-3.7 deg off the true vertical on the calibration
+#: bodies), too coarse to flatten every planted foot (that moved the ankles by 5-8 mm).
+LOST_FOOT_TILT_DEG = 25.0
+#: A planted sole the knee limit leaves below the floor lifts the body by this much
+#: (m) at most; the limit leaves 1 mm on the noisy true march (tests/test_feet.py);
+#: more is a leg the fit lost, and the body must not rise for it (lifting without a
+#: cap took the calibration videos' MPJPE from 11.8 to 16.6 mm).
+MAX_LIFT = 0.003
 #: Vertices whose skinning weight on a leg's ankle and foot bones sums to at least
 #: this are its sole candidates (the foot proper, not the shin).
 FOOT_WEIGHT = 0.5
@@ -141,10 +159,12 @@ def _runs(mask: np.ndarray):
 def detect_contact(height: np.ndarray, speed: np.ndarray, fps: float) -> np.ndarray:
     """Contact (P,) bool of one foot from its sole's lowest height (P,) m over the floor
     and its speed (P,) m/s (NaN = no fit): within CONTACT_BAND and slower than
-    CONTACT_SPEED, gaps and runs shorter than MIN_CONTACT_SECONDS closed and dropped."""
+    CONTACT_SPEED (or sunk more than CONTACT_SINK into the floor, at any speed), gaps
+    and runs shorter than MIN_CONTACT_SECONDS closed and dropped."""
     ok = np.isfinite(height) & np.isfinite(speed)
-    c = ok & (np.nan_to_num(height, nan=np.inf) < CONTACT_BAND) \
-        & (np.nan_to_num(speed, nan=np.inf) < CONTACT_SPEED)
+    h = np.nan_to_num(height, nan=np.inf)
+    c = ok & (h < CONTACT_BAND) & ((np.nan_to_num(speed, nan=np.inf) < CONTACT_SPEED)
+                                    | (h < -CONTACT_SINK))
     short = max(int(round(MIN_CONTACT_SECONDS * fps)), 1)
     runs = _runs(c)
     for (a0, a1), (b0, _) in zip(runs[:-1], runs[1:]):
@@ -170,15 +190,15 @@ def _rotation_between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return Rotation.from_rotvec(axis * angle[:, None]).as_matrix()
 
 
-def two_bone_ik(hip, knee, ankle, target, pole_hint=None, min_reach=None):
+def two_bone_ik(hip, knee, ankle, target, pole_hint=None, min_reach=None, max_reach=None):
     """Analytic two-bone IK: knee positions (N, 3) m putting the ankle on ``target``.
 
     hip, knee, ankle, target: (N, 3) m; the thigh |knee - hip| and shin |ankle - knee|
     lengths are kept; the knee stays in the plane through hip and target that holds the
     current knee (its bend direction; ``pole_hint`` (N, 3), e.g. the foot's direction,
     where the leg is straight). A target out of reach is moved along the hip-target line
-    to full extension (minus 0.1 mm) or to the folded limit, or to ``min_reach`` (N,) m
-    from the hip where given. Returns (knee, reached target) (N, 3) each."""
+    to full extension (minus 0.1 mm) or to the folded limit, or into [``min_reach``,
+    ``max_reach``] (N,) m from the hip where given. Returns (knee, reached target) (N, 3) each."""
     l1 = np.linalg.norm(knee - hip, axis=1)
     l2 = np.linalg.norm(ankle - knee, axis=1)
     d = target - hip
@@ -186,7 +206,8 @@ def two_bone_ik(hip, knee, ankle, target, pole_hint=None, min_reach=None):
     axis = d / np.maximum(dist, 1e-12)[:, None]
     low = np.abs(l1 - l2) + 1e-4 if min_reach is None else \
         np.maximum(np.abs(l1 - l2) + 1e-4, np.minimum(min_reach, l1 + l2 - 1e-4))
-    dist_c = np.clip(dist, low, l1 + l2 - 1e-4)
+    high = l1 + l2 - 1e-4 if max_reach is None else np.minimum(max_reach, l1 + l2 - 1e-4)
+    dist_c = np.clip(dist, low, np.maximum(high, low))
     reached = hip + axis * dist_c[:, None]
     bend = knee - hip
     pole = bend - np.einsum("na,na->n", bend, axis)[:, None] * axis
@@ -242,6 +263,9 @@ def plant_feet(poses: list, rest_joints: np.ndarray, rest_vertices: np.ndarray, 
     trans = np.stack([poses[k].root_translation for k in idx]).astype(float)
     joints, world = batch_fk(rest, rot, trans)
     soles = sole_points(rest, rest_vertices, weights)
+    # the rest body's up: from the middle of its feet to its head
+    rest_up = rest[J["Head"]] - 0.5 * (rest[J["FootLeft"]] + rest[J["FootRight"]])
+    rest_up /= np.linalg.norm(rest_up)
     blend = max(int(round(BLEND_SECONDS * fps)), 1)
     new_rot = rot.copy()
     spans = []
@@ -268,6 +292,11 @@ def plant_feet(poses: list, rest_joints: np.ndarray, rest_vertices: np.ndarray, 
         for a, b in _runs(c):
             qs = [q_of[k] for k in range(a, b + 1)]
             r_mean = Rotation.from_matrix(world[qs, ankle]).mean().as_matrix()
+            # a planted foot stands flat: one tilted far off its rest sole plane (the rest
+            # body stands on its soles) is a foot the fit lost; turn it onto the floor,
+            # keeping its heading
+            if np.degrees(np.arccos(np.clip((r_mean @ rest_up) @ n, -1, 1))) > LOST_FOOT_TILT_DEG:
+                r_mean = _rotation_between((r_mean @ rest_up)[None], n[None])[0] @ r_mean
             p = np.median(joints[qs, ankle], axis=0)
             p = p - _lowest(soles[leg], r_mean[None], p[None], n, d)[0] * n   # sole on floor
             span_pos.append(p)
@@ -288,47 +317,28 @@ def plant_feet(poses: list, rest_joints: np.ndarray, rest_vertices: np.ndarray, 
             delta = (r0.inv() * Rotation.from_matrix(sp_r)).as_rotvec()
             tgt_rot[moved] = (r0 * Rotation.from_rotvec(delta * wm[:, None])).as_matrix()
         targets.append((w, tgt_pos, tgt_rot))
-    # the pelvis takes up the planted legs' change of reach along the floor normal, so
-    # each leg keeps its fitted knee angle (two planted legs: the weighted mean)
-    drop = np.zeros(len(idx))
-    wsum = np.zeros(len(idx))
-    for leg, (hip, knee, ankle, foot) in enumerate(LEGS):
-        w, tgt_pos, _ = targets[leg]
-        r = tgt_pos - joints[:, hip]
-        reach = np.linalg.norm(joints[:, ankle] - joints[:, hip], axis=1)
-        a = -(r @ n)
-        disc = a ** 2 - np.einsum("na,na->n", r, r) + reach ** 2
-        drop += w * (a - np.sqrt(np.maximum(disc, 0.0)))
-        wsum += w
-    drop /= np.maximum(wsum, 1.0)
-    joints = joints - drop[:, None, None] * n
-    new_trans = trans - drop[:, None] * n
+    new_trans = trans
     for leg, (hip, knee, ankle, foot) in enumerate(LEGS):
         w, tgt_pos, tgt_rot = targets[leg]
         moved = w > 0
-        # no penetration anywhere: lift a sole that dips below the floor onto it; off a
-        # span by swinging the leg at the hip only (the knee angle as fitted)
+        # no penetration anywhere: lift a sole that dips below the floor onto it
         low = _lowest(soles[leg], tgt_rot, tgt_pos, n, d)
         dip = low < 0
         tgt_pos[dip] -= low[dip, None] * n
-        swing = dip & ~moved
-        if swing.any():
-            H = joints[swing, hip]
-            reach = np.linalg.norm(joints[swing, ankle] - H, axis=1)
-            v = tgt_pos[swing] - H
-            tgt_pos[swing] = H + v * (reach / np.linalg.norm(v, axis=1))[:, None]
-        change = moved | dip | (drop != 0)
+        change = moved | dip
         if not change.any():
             continue
         q = np.flatnonzero(change)
         H, K, A, F = (joints[q, j] for j in (hip, knee, ankle, foot))
-        # the knee bends at most MAX_EXTRA_FLEXION_DEG more than fitted (no knee pop)
+        # a planted knee keeps its fitted angle to MAX_KNEE_CHANGE_DEG (no knee pop)
         l1, l2 = np.linalg.norm(K - H, axis=1), np.linalg.norm(A - K, axis=1)
-        cos_knee = np.einsum("na,na->n", H - K, A - K) / (l1 * l2)
-        inner = np.arccos(np.clip(cos_knee, -1, 1)) - np.radians(MAX_EXTRA_FLEXION_DEG)
-        min_reach = np.sqrt(l1 ** 2 + l2 ** 2 - 2 * l1 * l2 * np.cos(np.maximum(inner, 0)))
-        knee_new, reached = two_bone_ik(H, K, A, tgt_pos[q], pole_hint=F - A,
-                                        min_reach=min_reach)
+        inner = np.arccos(np.clip(np.einsum("na,na->n", H - K, A - K) / (l1 * l2), -1, 1))
+        change_rad = np.where(moved[q], np.radians(MAX_KNEE_CHANGE_DEG), np.pi)
+        reach_at = lambda ang: np.sqrt(l1 ** 2 + l2 ** 2 - 2 * l1 * l2 * np.cos(ang))  # noqa: E731
+        knee_new, reached = two_bone_ik(
+            H, K, A, tgt_pos[q], pole_hint=F - A,
+            min_reach=reach_at(np.clip(inner - change_rad, 0, np.pi)),
+            max_reach=reach_at(np.clip(inner + change_rad, 0, np.pi)))
         W_hip, W_knee = world[q, hip], world[q, knee]
         d1 = _rotation_between(K - H, knee_new - H)                       # swing the thigh
         W_hip_new = d1 @ W_hip
@@ -339,6 +349,14 @@ def plant_feet(poses: list, rest_joints: np.ndarray, rest_vertices: np.ndarray, 
         new_rot[q, hip] = np.swapaxes(parent, 1, 2) @ W_hip_new
         new_rot[q, knee] = np.swapaxes(W_hip_new, 1, 2) @ W_knee_new
         new_rot[q, ankle] = np.swapaxes(W_knee_new, 1, 2) @ tgt_rot[q]
+    # what the knee limit left below the floor (a planted leg a mm too long for its
+    # plant) is taken up by lifting the body that much: no sole under the floor
+    if spans:
+        j2, w2 = batch_fk(rest, new_rot, new_trans)
+        low = np.min([np.where(targets[leg][0] > 0, _lowest(
+            soles[leg], w2[:, LEGS[leg][2]], j2[:, LEGS[leg][2]], n, d), np.inf)
+            for leg in range(2)], axis=0)
+        new_trans = new_trans + np.clip(-low, 0.0, MAX_LIFT)[:, None] * n
     out = list(poses)
     for q, k in enumerate(idx):
         out[k] = sk.Pose(new_rot[q], new_trans[q])

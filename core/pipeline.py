@@ -38,6 +38,7 @@ class PipelineSettings:
     weights: str = "bone_heat"          # or "joint_contour"
     max_influences: int = 4
     smooth: float = 0.0                 # motion cleaning cut-off (Hz, e.g. 5); 0 = off
+    feet: bool = False                  # plant feet on the floor (core.feet), after smoothing
     write_completed: bool = True
 
 
@@ -131,7 +132,7 @@ def run_settings(settings: PipelineSettings, capture_dir: Path) -> dict:
 
     out = {"capture": str(Path(capture_dir).resolve()), "fit": asdict(settings.fit),
            "weights": settings.weights, "max_influences": settings.max_influences,
-           "smooth": settings.smooth}
+           "smooth": settings.smooth, "feet": settings.feet}
     return json.loads(json.dumps(out, default=str))
 
 
@@ -271,6 +272,7 @@ def fit_sequence(capture: Capture, rig, background, settings: PipelineSettings,
     Returns one FrameFit (or None) per frame.
     """
     from .clean import CleanSettings, NoPersonError, clean_frame, is_plausible_person
+    from .sequence import LostFrames, frames_per_second
 
     model = FitModel(rig, settings.fit)
     fits: list[FrameFit | None] = []
@@ -280,9 +282,11 @@ def fit_sequence(capture: Capture, rig, background, settings: PipelineSettings,
     prior_centre = None
     n = len(capture.poses)
     started = time.perf_counter()
+    lost = LostFrames()
     for k, frame in enumerate(capture.poses):
+        took = time.perf_counter() - started
         eta = "" if k == 0 else \
-            f", ~{(time.perf_counter() - started) / k * (n - k):.0f} s left"
+            f", {frames_per_second(k, took):.1f} frames/s, ~{took / k * (n - k):.0f} s left"
         if progress is not None and progress(k / max(n, 1), f"fitting frame {k + 1} of {n}{eta}"):
             raise Cancelled(f"cancelled after {k} of {n} frames")
         t0 = time.perf_counter()
@@ -290,6 +294,7 @@ def fit_sequence(capture: Capture, rig, background, settings: PipelineSettings,
         if done and frame.index in done and settings.smooth <= 0:
             previous = _stored_fit(done[frame.index], state.poses[frame.index])
             fits.append(previous)
+            records[k] = done[frame.index]
             if results is not None and settings.write_completed and not \
                     (results.root / "completed" / f"frame_{frame.index:04d}.ply").is_file():
                 results.write_completed(frame.index, completed_body(rig, previous), rig.faces)
@@ -314,9 +319,25 @@ def fit_sequence(capture: Capture, rig, background, settings: PipelineSettings,
                                  previous.pose if previous is not None else None, settings.fit)
             result = fit_frame(model, cleaned.points, start.pose, capture.intrinsics, settings.fit,
                                depth=depth, sigma_start=start.sigma_start)
+            recovered = None
+            if start.source == "previous frame" and tracker_joints is not None \
+                    and lost.is_lost(result.rmse):
+                # a lost frame (a limb off, RMSE jumping): refit from the tracker skeleton
+                retry = choose_start(model, cleaned.points, capture.intrinsics, tracker_joints,
+                                     None, settings.fit)
+                second = fit_frame(model, cleaned.points, retry.pose, capture.intrinsics,
+                                   settings.fit, depth=depth, sigma_start=retry.sigma_start)
+                better = np.isfinite(second.joints).all() and second.rmse < result.rmse
+                recovered = f"lost frame (RMSE {1000 * result.rmse:.1f} mm against " \
+                    f"{1000 * lost.reference():.1f} mm before it): refitted from the " \
+                    f"{retry.source}, " + (f"RMSE {1000 * second.rmse:.1f} mm kept" if better
+                                           else "the first fit was better and is kept")
+                if better:
+                    result, start = second, retry
             if not (np.isfinite(result.joints).all() and np.isfinite(result.energies).all()):
                 raise DepthPoseError(f"{depth_rel}: the fit diverged (non-finite joints or "
                                      "energy); the frame is left out")
+            lost.accept(result.rmse)
         except DepthPoseError as exc:
             fits.append(None)
             if state is not None:
@@ -329,6 +350,8 @@ def fit_sequence(capture: Capture, rig, background, settings: PipelineSettings,
             + list(result.notes)
         if tracker_note:
             notes.append(tracker_note)
+        if recovered:
+            notes.append(recovered)
         if result.rmse >= result.rmse_init:
             notes.append("the fit did not improve on its start: the start is kept")
         seconds = time.perf_counter() - t0
@@ -352,8 +375,12 @@ def fit_sequence(capture: Capture, rig, background, settings: PipelineSettings,
                 results.write_completed(frame.index, completed_body(rig, result), rig.faces)
     if settings.smooth > 0 and settings.fit.solver == "articulated":
         fits = _smooth_sequence(model, capture, fits, frame_data, records, settings, results)
+    if settings.feet:
+        fits = _plant_feet(model.rig, capture, fits, records, background, settings, results)
     if progress is not None:
-        progress(1.0, f"fitted {sum(f is not None for f in fits)} of {n} frames")
+        took = time.perf_counter() - started
+        progress(1.0, f"fitted {sum(f is not None for f in fits)} of {n} frames in "
+                 f"{took:.0f} s ({frames_per_second(n, took):.1f} frames/s)")
     return fits
 
 
@@ -419,6 +446,47 @@ def _smooth_sequence(model, capture, fits, frame_data, records, settings, result
                 if settings.write_completed:
                     results.write_completed(records[k].frame, completed_body(model.rig, out[k]),
                                             model.rig.faces)
+    return out
+
+
+_FEET_NOTE = "foot planted"
+
+
+def _plant_feet(rig, capture, fits, records, background, settings, results):
+    """``--feet``: plant the feet on the pose frames' floor (core.feet.plant_feet), note
+    each frame's planted feet, rewrite the entries that changed and put the contact
+    spans in results.json (``contact_spans``, frame numbers of the capture)."""
+    from dataclasses import replace as dc_replace
+
+    from .feet import plant_feet
+
+    fps = float(getattr(capture.intrinsics, "fps", 30.0) or 30.0)
+    res = plant_feet([f.pose if f is not None else None for f in fits], rig.rest_joints,
+                     rig.rest_vertices, rig.weights, background.floor_plane, fps)
+    out = list(fits)
+    for k, (f, pose) in enumerate(zip(fits, res.poses)):
+        if f is None or k not in records:
+            continue
+        planted = [name for name, w in zip(("left", "right"), res.weight[k]) if w > 0]
+        notes = tuple(x for x in records[k].notes if not x.startswith(_FEET_NOTE))
+        if planted:
+            notes += (f"{_FEET_NOTE}: " + ", ".join(
+                f"{name} {'in contact' if c else f'blend {w:.2f}'}" for name, w, c in
+                zip(("left", "right"), res.weight[k], res.contact[k]) if w > 0),)
+        moved = not (np.array_equal(pose.rotations, f.pose.rotations)
+                     and np.array_equal(pose.root_translation, f.pose.root_translation))
+        if not moved and notes == records[k].notes:
+            continue
+        joints, _ = sk.forward_kinematics(rig.rest_joints, pose)
+        out[k] = dc_replace(f, pose=pose, joints=joints)
+        records[k] = dc_replace(records[k], joints=joints, notes=notes)
+        if results is not None:
+            results.add_frame(records[k])
+            if settings.write_completed and moved:
+                results.write_completed(records[k].frame, completed_body(rig, out[k]), rig.faces)
+    if results is not None and hasattr(results, "set_extra"):
+        numbers = [fr.index for fr in capture.poses]
+        results.set_extra(contact_spans=[s.to_json(numbers) for s in res.spans])
     return out
 
 

@@ -199,6 +199,11 @@ class ResultsFolder:
                                extra={**self.results.extra, **extra})
         self._flush()
 
+    def set_extra(self, **extra) -> None:
+        """Add or replace top-level keys of results.json (e.g. ``contact_spans``)."""
+        self.results = replace(self.results, extra={**self.results.extra, **extra})
+        self._flush()
+
     def add_frame(self, result: FrameResult) -> None:
         """Append (or replace, by frame number) one frame's entry and rewrite results.json."""
         self._clear_stale()
