@@ -54,6 +54,12 @@ def smooth_poses(poses: list[sk.Pose], sigma_frames: float,
 #: mm against no robust weights; 8 and 12 gave 6.42 / 6.37 mm on march and the best
 #: sliding; 12 still zeroes a limb 0.8 rad off (80 deviations of 0.01 rad noise).
 _TUKEY_C = 12.0
+#: A frame's weight (1 / rmse^2, over the run's median) is at least this: a run of
+#: frames the fit explains poorly (a held-out march's knee lifts, RMSE 35-50 mm against
+#: 8) still carries its motion; at 1 / rmse^2 alone (0.04) the spline drew a straight
+#: line through a 12-frame knee lift (the lifted foot 73 mm off). 0.25 is a frame
+#: fitted twice as badly as the median.
+_MIN_CONFIDENCE = 0.25
 #: Re-weighting rounds of the robust spline (the weights settle in 2-3).
 _ROBUST_ROUNDS = 3
 
@@ -110,7 +116,7 @@ def clean_motion(poses: list[sk.Pose], cutoff_hz: float, fps: float = 30.0,
         quats[k, flip] *= -1
     trans = np.stack([p.root_translation for p in poses])                              # (P, 3)
     conf = np.ones(n) if rmse is None else 1.0 / np.maximum(np.asarray(rmse, float), 1e-3) ** 2
-    conf = conf / np.median(conf)
+    conf = np.maximum(conf / np.median(conf), _MIN_CONFIDENCE)
     lam = spline_lambda(cutoff_hz, fps)
     # channels: 18 joints x 4 quaternion components, then the translation (in metres,
     # scaled by 1 / 0.5 m so a 1 cm step weighs as a 1.1 deg turn of a 0.5 m limb)
