@@ -159,6 +159,65 @@ def planted_height_error(est, d, res):
     return float(1000 * np.abs(he - ht)[c].mean()) if c.any() else float("nan")
 
 
+def contact_samples(d):
+    """Per frame and foot of a case: the cleaned fit's lowest sole height (m) and speed
+    (m/s) as core.feet measures them, and whether the true foot is planted."""
+    _, res = feet_joints(d)
+    sm = joints_of(d["rest_joints"], d["clean_rotations"], d["clean_translations"])
+    tc = temporal.contact_frames(d["truth"], d["floor"])
+    planted = np.zeros((len(sm), 2), bool)
+    planted[1:] |= tc
+    planted[:-1] |= tc
+    fps = float(d["fps"])
+    rows = []
+    for leg, (_, _, ankle, foot) in enumerate(feet.LEGS):
+        step = np.linalg.norm(np.diff(sm[:, [ankle, foot]], axis=0), axis=-1).max(axis=1) * fps
+        speed = np.r_[step[0], np.fmax(step[:-1], step[1:]), step[-1]]
+        rows.append((res.sole_height[:, leg], speed, planted[:, leg]))
+    return [np.concatenate(x) for x in zip(*rows)]
+
+
+def leave_one_body_out(data):
+    """Choose CONTACT_SPEED and CONTACT_BAND on all bodies but one (the largest recall
+    with precision >= 0.99 over a grid), measure the left-out body's contact and the
+    --feet pass with them. Prints one row per body and the mean."""
+    bodies = sorted({c[0] for c in data})
+    samples = {c: contact_samples(d) for c, d in data.items()}
+    speeds, bands = (0.1, 0.15, 0.2, 0.25, 0.3, 0.4, 0.5), (0.02, 0.03, 0.04, 0.05)
+    print(f"{'left out':22}{'speed':>7}{'band':>6}{'prec':>7}{'recall':>7}"
+          f"{'MPJPE':>8}{'acc.err':>8}{'slide':>7}   (smooth5+feet; smooth5 MPJPE/acc/slide)")
+    rows = []
+    saved = feet.CONTACT_SPEED, feet.CONTACT_BAND
+    try:
+        for b in bodies:
+            train = [samples[c] for c in data if c[0] != b]
+            h, v, t = (np.concatenate(x) for x in zip(*train))
+            best = None
+            for sp_ in speeds:
+                for band in bands:
+                    det = (h < band) & (v < sp_)
+                    prec = (det & t).sum() / max(det.sum(), 1)
+                    rec = (det & t).sum() / max(t.sum(), 1)
+                    if prec >= 0.99 and (best is None or rec > best[0]):
+                        best = (rec, sp_, band)
+            feet.CONTACT_SPEED, feet.CONTACT_BAND = best[1], best[2]
+            for c, d in data.items():
+                if c[0] != b:
+                    continue
+                fj, res = feet_joints(d)
+                p_, r_ = contact_scores(res, d)
+                sm = joints_of(d["rest_joints"], d["clean_rotations"], d["clean_translations"])
+                m, m0 = metrics(fj, d), metrics(sm, d)
+                rows.append((p_, r_) + m + m0)
+                print(f"{b + ':' + c[1]:22}{best[1]:7.2f}{best[2]:6.2f}{p_:7.2f}{r_:7.2f}"
+                      + "".join(f"{x:8.2f}" for x in m) + "   " + "/".join(f"{x:.2f}" for x in m0))
+    finally:
+        feet.CONTACT_SPEED, feet.CONTACT_BAND = saved
+    r = np.nanmean(rows, axis=0)
+    print(f"{'mean':22}{'':13}{r[0]:7.2f}{r[1]:7.2f}" + "".join(f"{x:8.2f}" for x in r[2:5])
+          + "   " + "/".join(f"{x:.2f}" for x in r[5:]))
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--rig", choices=("true", "pipeline"), default="true")
@@ -166,15 +225,23 @@ def main():
     ap.add_argument("--frames", type=int, default=60)
     ap.add_argument("--calibrate", action="store_true")
     ap.add_argument("--fit-only", action="store_true", help="fill the cache and stop")
+    ap.add_argument("--lobo", action="store_true",
+                    help="leave one body out over all eight bodies (true rig): the contact "
+                         "thresholds chosen on seven, measured on the eighth")
     ap.add_argument("--cache", type=Path, default=Path("/tmp/depth_pose_bench_feet"))
     args = ap.parse_args()
     args.cache.mkdir(parents=True, exist_ok=True)
     cases = CALIBRATION if args.calibrate else HELD_OUT
+    if args.lobo:
+        cases = CALIBRATION + HELD_OUT
     if args.cases:
         cases = [(c.split(":")[0], c.split(":")[1], int(c.split(":")[2]))
                  for c in args.cases.split(",")]
     data = {c: fitted_case(args.cache, *c, args.frames, args.rig) for c in cases}
     if args.fit_only:
+        return
+    if args.lobo:
+        leave_one_body_out(data)
         return
     print(f"rig: {args.rig}; {args.frames} frames at 30 fps; "
           f"{'calibration' if args.calibrate else 'held-out'} cases")

@@ -3,15 +3,20 @@ foot held still on it by two-bone IK on the leg.
 
 A foot is in contact while the lowest point of its sole (the rig's own foot
 vertices, carried rigidly by the ankle) is within CONTACT_BAND of the floor plane
-the cleaning found, and its ankle and foot joints are nearly still (CONTACT_SPEED).
-Through a contact span the foot's segment (ankle position and world rotation) is
-held at one place: the span's median horizontally, with the sole's lowest point
-exactly on the floor (no sliding, no floating, no penetration). The leg reaches it
-by analytic two-bone IK (hip fixed, thigh and shin lengths exact, the knee in the
-plane the fitted knee bends in); before and after a span the plant blends in and
-out over BLEND_SECONDS. Outside the spans a sole that dips below the floor is lifted
-onto it. Only the legs' local rotations change; the root and every bone length stay.
-Pure numpy, vectorised over frames (loops run over joints and spans, never points).
+the cleaning found and its ankle and toe joints are nearly still (CONTACT_SPEED), or
+while it has sunk CONTACT_SINK into the floor (the fit lost it). Through a contact
+span the foot segment (ankle position and world rotation) is held at one place: the
+span's median ankle and mean rotation (laid flat if tilted past LOST_FOOT_TILT_DEG),
+with the sole's lowest point on the floor (no sliding, no floating). The leg reaches
+it by analytic two-bone IK: the hip where the fit put it, thigh and shin lengths
+exact, the knee in the plane it bends in in the fitted pose and within
+MAX_KNEE_CHANGE_DEG of its fitted angle (no knee pop; the ankle then stops a mm short
+along the leg). The plant blends in before a span and out after it over
+BLEND_SECONDS. A sole that dips below the floor outside the spans is lifted onto it;
+what the knee limit leaves of a planted sole below the floor lifts the body (at most
+MAX_LIFT): no floor penetration. Bone lengths never change; only the legs' rotations
+and, by that lift, the root move. Pure numpy, vectorised over frames (the loops run
+over the two legs and the spans, never over frames or points).
 """
 from __future__ import annotations
 
@@ -19,7 +24,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import scipy.sparse as sp
-from scipy.spatial.transform import Rotation, Slerp
+from scipy.spatial.transform import Rotation
 
 from . import skeleton as sk
 
