@@ -159,9 +159,10 @@ def test_feet_through_the_pipeline(fitted_feet):
     j = np.stack([[f["joints"][n] for n in sk.JOINT_NAMES] for f in frames])
     t = truth.pose_joints
     floor = np.asarray(truth.info["floor_plane"], float)
-    # measured with the true rig: MPJPE 4.5 mm, sliding 0.24 mm/frame (smooth only: 1.1)
-    assert temporal.mpjpe(j, t) < 8.0
-    assert temporal.foot_sliding(j, t, floor) < 1.0
+    # measured with the true rig: MPJPE 4.73 mm (smooth only: 4.23), sliding 0.15
+    # mm/frame (smooth only: 2.66), 3 spans, every frame with a foot planted or blending
+    assert temporal.mpjpe(j, t) < 6.0
+    assert temporal.foot_sliding(j, t, floor) < 0.6
     rest = np.asarray(truth.rest_joints)
     assert np.abs(sk.bone_lengths(j) - sk.bone_lengths(rest)[None]).max() < 1e-5   # 6-digit JSON
 
