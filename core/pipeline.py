@@ -132,7 +132,9 @@ def run_settings(settings: PipelineSettings, capture_dir: Path) -> dict:
 
     out = {"capture": str(Path(capture_dir).resolve()), "fit": asdict(settings.fit),
            "weights": settings.weights, "max_influences": settings.max_influences,
-           "smooth": settings.smooth, "feet": settings.feet}
+           "smooth": settings.smooth}
+    if settings.feet:                   # absent when off: runs made before --feet resume
+        out["feet"] = True
     return json.loads(json.dumps(out, default=str))
 
 
