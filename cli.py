@@ -88,7 +88,7 @@ def add_fit_arguments(parser: argparse.ArgumentParser) -> None:
                              "default); a cleaned pose never fits the depth more than 3%% worse")
     parser.add_argument("--feet", action="store_true",
                         help="feet on the floor: a foot that stands on the floor found in the "
-                             "pose frames (sole within 3 cm, nearly still) is held still on it "
+                             "pose frames (sole within 5 cm, nearly still) is held still on it "
                              "by leg IK, bone lengths kept; contact spans go to results.json")
     parser.add_argument("--no-scene", action="store_true",
                         help="do not write OUT/scene.blend (written where bpy is importable)")

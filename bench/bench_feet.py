@@ -16,8 +16,18 @@ other library bodies of /work/shared/bodies, one motion each (``--calibrate``).
 ``--rig true``: the true rest mesh and joints with bone-heat weights;
 ``--rig pipeline``: reconstruct the turntable and build the rig as ``fit`` does.
 
+Measured (shared 2-core machine, final constants), mean over the 6 held-out videos,
+MPJPE mm / acceleration error mm/frame^2 / foot sliding mm/frame:
+  --rig true:      plain 15.86/13.58/9.60, --smooth 5 13.62/2.07/3.81,
+                   --smooth 5 --feet 13.28/1.82/0.48 (contact precision 1.00, recall 0.95)
+  --rig pipeline:  plain 22.34/14.00/10.12, --smooth 5 20.58/2.49/4.40,
+                   --smooth 5 --feet 20.06/2.18/0.81 (precision 1.00, recall 0.93)
+  calibration (6 videos), true rig: --smooth 5 13.41/2.26/3.56 -> --feet 12.28/2.21/1.05
+  (at CONTACT_SPEED 0.3 m/s, band 3 cm, before the choice of 0.5 m/s / 5 cm)
+  --lobo (true rig, 12 videos): precision 1.00, recall 0.93, --feet 12.73/1.98/0.54
+
 Usage: PYTHONPATH=<src> .venv/bin/python bench/bench_feet.py [--rig true|pipeline]
-       [--calibrate] [--cases body:motion:seed,...] [--cache DIR] [--lost]
+       [--calibrate | --lobo] [--cases body:motion:seed,...] [--cache DIR] [--fit-only]
 """
 from __future__ import annotations
 

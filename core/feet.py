@@ -37,20 +37,24 @@ FOOT_NAMES = ("FootLeft", "FootRight")
 #: A sole within this height of the floor (m) may be in contact: the sensor's noise on
 #: a foot at 2-3 m (Kinect v2, ~1 cm a pixel, averaged over the foot: a few mm), the
 #: rig's sole (a reconstruction loses the last 1-2 cm of it to the floor cut) and the
-#: fit's ankle error (~1-2 cm). A swing foot marching clears the floor by 10-30 cm and,
-#: at its lowest in walking, by 1-2 cm only while moving fast (minimum toe clearance,
-#: Winter 1992), so the speed test below does the separating. On the calibration
-#: videos (bench_feet.py --calibrate, true rig, --smooth 5) planted soles sat at
-#: 0.9 mm (median) and 16 mm (99th percentile); any band of 2-5 cm gave the same
-#: contacts.
-CONTACT_BAND = 0.03
-#: ... and moving slower than this (m/s) at both the ankle and the foot joint, on both
+#: fit's ankle error (1-2 cm, more with a reconstructed rig). A swing foot marching
+#: clears the floor by 10-30 cm and, at its lowest in walking, by 1-2 cm only while
+#: moving fast (minimum toe clearance, Winter 1992): the speed test does the
+#: separating. On the calibration videos planted soles sat at 0.9 mm (median) and 16 mm
+#: (99th percentile, true rig); see CONTACT_SPEED for the choice.
+CONTACT_BAND = 0.05
+#: ... and moving slower than this (m/s) at both the ankle and the toe joint, on both
 #: sides of the frame. A planted foot does not move, but the cleaned fit's foot joints
-#: do: on the calibration videos 0.075 m/s median, 0.31 m/s 90th percentile over the
-#: truly planted frames; a lifting or landing foot moved faster than 0.62 m/s in 99% of
-#: the other frames. 0.3 m/s kept every detection right (precision 1.00) and found
-#: 89% of the planted frames (0.15 m/s, the truth's own 5 mm/frame: 71%).
-CONTACT_SPEED = 0.3
+#: do: 0.075 m/s median, 0.31 m/s 90th percentile over the truly planted frames (true
+#: rig), more with a reconstructed rig; a lifting or landing foot moved faster than
+#: 0.62 m/s in 99% of the other frames. Chosen on the six calibration videos fitted
+#: with both rigs (bench_feet.py, 12 videos, 1440 foot-frames) over speeds 0.3-0.8 m/s
+#: and bands 3, 5, 8 cm: no false contact up to 0.6 m/s (0.7: 0.6% false), recall
+#: 0.76 / 0.85 / 0.93 / 0.94 at 0.3 / 0.4 / 0.5 / 0.6 m/s (5 cm; 3 cm: 0.85 at 0.5);
+#: 0.5 m/s keeps a step of margin below the first false contact. Leave-one-body-out
+#: over all eight bodies (true rig, the same rule on seven) picked 0.5 m/s, 5 cm for
+#: every body: precision 1.00, recall 0.93 on the one left out.
+CONTACT_SPEED = 0.5
 #: A sole this far (m) below the floor stands on it whatever its speed: no foot can
 #: be there, so the fit has lost it (a calibration squat's fitted feet sank 2-6 cm
 #: through the floor, fast); 1 cm is twice the planted soles' spread below the floor
