@@ -22,8 +22,8 @@ MPJPE mm / acceleration error mm/frame^2 / foot sliding mm/frame:
                    --smooth 5 --feet 13.28/1.82/0.48 (contact precision 1.00, recall 0.95)
   --rig pipeline:  plain 22.34/14.00/10.12, --smooth 5 20.58/2.49/4.40,
                    --smooth 5 --feet 20.06/2.18/0.81 (precision 1.00, recall 0.93)
-  calibration (6 videos), true rig: --smooth 5 13.41/2.26/3.56 -> --feet 12.28/2.21/1.05
-  (at CONTACT_SPEED 0.3 m/s, band 3 cm, before the choice of 0.5 m/s / 5 cm)
+  calibration (6 videos): true rig --smooth 5 13.41/2.26/3.56 -> --feet 11.64/2.14/0.49,
+  pipeline rig 23.65/1.94/3.22 -> 21.96/2.05/0.97 (contact precision 1.00 both)
   --lobo (true rig, 12 videos): precision 1.00, recall 0.93, --feet 12.73/1.98/0.54
 
 Usage: PYTHONPATH=<src> .venv/bin/python bench/bench_feet.py [--rig true|pipeline]
