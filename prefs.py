@@ -19,10 +19,11 @@ def core_defaults() -> dict:
     import inspect
 
     from .core.fit import FitSettings
+    from .core.pipeline import PipelineSettings
     from .core.reconstruct import ReconstructSettings
     from .core.rig import build_rig
 
-    rec, fit = ReconstructSettings(), FitSettings()
+    rec, fit, run = ReconstructSettings(), FitSettings(), PipelineSettings()
     rig = inspect.signature(build_rig).parameters
     return {
         "reconstruct_max_frames": rec.max_frames or 0,
@@ -33,60 +34,63 @@ def core_defaults() -> dict:
         "solver": fit.solver,
         "correspondences": fit.correspondences,
         "max_iterations": fit.max_iterations,
+        "smooth": run.smooth,
+        "feet": run.feet,
     }
 
 
-_CORE = core_defaults()
+#: The core's default of every stage setting (read once, at registration).
+CORE = core_defaults()
 
 
 # ---- the settings that have a default in the preferences -----------------------------
 # Factories, so the scene group and the preferences declare identical properties.
 
 def _reconstruct_max_frames():
-    return IntProperty(name="Frames", default=_CORE["reconstruct_max_frames"], min=0,
+    return IntProperty(name="Frames", default=CORE["reconstruct_max_frames"], min=0,
                        soft_max=360,
                        description="Turntable frames used, evenly spaced over the turn (0 = all)")
 
 
 def _reconstruct_vertices():
-    return IntProperty(name="Vertices", default=_CORE["reconstruct_vertices"], min=0,
+    return IntProperty(name="Vertices", default=CORE["reconstruct_vertices"], min=0,
                        soft_min=1000, soft_max=50000,
                        description="Working resolution of the body mesh (0 = no decimation)")
 
 
 def _voxel_mm():
-    return FloatProperty(name="Voxel (mm)", default=_CORE["voxel_mm"], min=1.0, max=50.0,
+    return FloatProperty(name="Voxel (mm)", default=CORE["voxel_mm"], min=1.0, max=50.0,
                          description="TSDF voxel size of the fusion, in millimetres")
 
 
 def _weights():
-    return EnumProperty(name="Weights", default=_CORE["weights"], items=(
+    return EnumProperty(name="Weights", default=CORE["weights"], items=(
         ('bone_heat', "Bone Heat", "Heat diffusion from each bone, as Blender's automatic weights"),
         ('joint_contour', "Joint Contour", "The paper's weights from cross-section contours"),
     ), description="How the skinning weights of the body are computed")
 
 
 def _max_influences():
-    return IntProperty(name="Bones per Vertex", default=_CORE["max_influences"], min=1, max=8,
+    return IntProperty(name="Bones per Vertex", default=CORE["max_influences"], min=1, max=8,
                        description="Most bones a vertex follows")
 
 
 def _solver():
-    return EnumProperty(name="Solver", default=_CORE["solver"], items=(
+    return EnumProperty(name="Solver", default=CORE["solver"], items=(
         ('articulated', "Articulated", "Joint rotations with fixed bone lengths"),
         ('paper', "Paper (Procrustes)", "The paper's free per-joint Procrustes solver"),
     ), description="How each frame's pose is optimised")
 
 
 def _correspondences():
-    return EnumProperty(name="Matching", default=_CORE["correspondences"], items=(
+    return EnumProperty(name="Matching", default=CORE["correspondences"], items=(
         ('cpd', "Coherent Point Drift", "Truncated CPD correspondences"),
         ('nearest', "Nearest Neighbour", "Closest points"),
     ), description="How model points are matched to the depth points")
 
 
 def _max_iterations():
-    return IntProperty(name="Iterations", default=_CORE["max_iterations"], min=1, max=200,
+    return IntProperty(name="Iterations", default=CORE["max_iterations"], min=1, max=200,
                        description="Iterations per frame at most")
 
 

@@ -5,9 +5,10 @@ the same properties as on the add-on preferences, with the core's defaults); thi
 module only uses them, so prefs never imports props.
 """
 import bpy
-from bpy.props import BoolProperty, EnumProperty, IntProperty, PointerProperty, StringProperty
+from bpy.props import (BoolProperty, EnumProperty, FloatProperty, IntProperty, PointerProperty,
+                       StringProperty)
 
-from .prefs import DEFAULTS
+from .prefs import CORE, DEFAULTS
 
 
 class DEPTHPOSE_PG_settings(bpy.types.PropertyGroup):
@@ -37,6 +38,14 @@ class DEPTHPOSE_PG_settings(bpy.types.PropertyGroup):
     solver: DEFAULTS["solver"]()
     correspondences: DEFAULTS["correspondences"]()
     max_iterations: DEFAULTS["max_iterations"]()
+    smooth: FloatProperty(
+        name="Smooth (Hz)", default=CORE["smooth"], min=0.0, soft_max=15.0, step=50,
+        description="Clean the motion over the fitted frames: a robust smoothing spline whose "
+                    "cut-off this is (5 Hz suits people; 0 = off). Fit Poses on all frames only")
+    feet: BoolProperty(
+        name="Feet on Floor", default=CORE["feet"],
+        description="Keep a foot in contact with the floor planted (no sliding, floating or "
+                    "penetration; two-bone leg IK). Fit Poses on all frames only")
     fit_scope: EnumProperty(name="Frames", default='ALL', items=(
         ('ALL', "All Frames", "Fit every pose frame of the capture"),
         ('CURRENT', "Current Frame", "Fit only the pose frame shown at the current scene frame"),

@@ -53,7 +53,7 @@ class DEPTHPOSE_OT_fit_poses(JobOperator, bpy.types.Operator):
         fit = FitSettings(solver=s.solver, correspondences=s.correspondences,
                           max_iterations=s.max_iterations)
         return Call(pipeline.fit_poses, (_common.capture_folder(context), rig),
-                    dict(settings=PipelineSettings(fit=fit), frames=frames, out_dir=out_dir,
+                    dict(settings=PipelineSettings(fit=fit, smooth=s.smooth, feet=s.feet), frames=frames, out_dir=out_dir,
                          overwrite=s.replace_results or ours))
 
     def finish(self, context, run):

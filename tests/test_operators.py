@@ -751,6 +751,11 @@ def test_every_panel_default_is_the_cores(bpy, scene, addon):
         for owner in (scene.depth_pose, prefs):
             got = owner.bl_rna.properties[name].default
             assert got == pytest.approx(value), (type(owner).__name__, name, got, value)
+    from depth_pose.core.pipeline import PipelineSettings
+
+    run = PipelineSettings()                  # the fit's motion options, scene settings only
+    for name, value in (("smooth", run.smooth), ("feet", run.feet)):
+        assert scene.depth_pose.bl_rna.properties[name].default == pytest.approx(value)
 
 
 def _info_ms(line: str) -> tuple[float, float]:
