@@ -55,17 +55,15 @@ _INSTALL = """
     zip_path = sys.argv[1]
     bundled = sys.argv[2].split(",")
     import bpy, addon_utils
-    result = bpy.ops.extensions.package_install_files(
-        filepath=zip_path, repo="user_default", enable_on_install=True)
-    pkg = "bl_ext.user_default.depth_pose"
     local = os.path.join(os.environ["BLENDER_USER_RESOURCES"], "extensions", ".local")
-    site = next(p for p in sys.path if p.startswith(local))
 
     class OnlyFromExtension(importlib.abc.MetaPathFinder):
-        # the bundled packages may come from the extension's wheel dir only
+        # the bundled packages may come from the extension's wheel dir only, also while
+        # the add-on registers (its settings read the core's defaults, which need scipy)
         def find_spec(self, name, path=None, target=None):
             if name in bundled:
-                spec = importlib.machinery.PathFinder.find_spec(name, [site])
+                sites = [p for p in sys.path if p.startswith(local)]
+                spec = importlib.machinery.PathFinder.find_spec(name, sites[:1]) if sites else None
                 if spec is None:
                     raise ImportError(f"{name} is not in the extension's wheels", name=name)
                 return spec
@@ -73,6 +71,10 @@ _INSTALL = """
 
     preloaded = sorted(n for n in bundled if n in sys.modules)
     sys.meta_path.insert(0, OnlyFromExtension())
+    result = bpy.ops.extensions.package_install_files(
+        filepath=zip_path, repo="user_default", enable_on_install=True)
+    pkg = "bl_ext.user_default.depth_pose"
+    site = next(p for p in sys.path if p.startswith(local))
     import numpy as np
     import scipy.spatial, PIL.Image, plyfile, open3d as o3d
     tree = scipy.spatial.cKDTree(np.random.rand(50, 3))
