@@ -59,16 +59,17 @@ SUBJECTS = {
 PROFILE_PARTS = (
     ("clean_frame", "clean_frame", "clean.py"),
     ("choose_start (all candidates)", "choose_start", "initial.py"),
-    ("  pose_from_joints (tracker IK)", "pose_from_joints", "fit.py"),
+    ("  pose_from_joints (tracker IK)", "pose_from_joints", "ik.py"),
     ("fit_frame", "fit_frame", "fit.py"),
     ("fit_free_transforms (paper)", "fit_free_transforms", "procrustes.py"),
     ("  GN step (articulated)", "_gauss_newton_step", "fit.py"),
-    ("  energy E(b) (+ posing)", "_energy", "fit.py"),
+    ("  energy E(b) (+ posing)", "energy", "fitmodel.py"),
     ("    visible_points", "visible_points", "correspond.py"),
-    ("    fit_energy", "fit_energy", "correspond.py"),
+    ("    data_energy", "data_energy", "correspond.py"),
+    ("    free_space_energy", "free_space_energy", "correspond.py"),
     ("  cpd_targets", "cpd_targets", "correspond.py"),
     ("  nearest_targets", "nearest_targets", "correspond.py"),
-    ("  FitModel.transform (LBS)", "transform", "fit.py"),
+    ("  FitModel.transform (LBS)", "transform", "fitmodel.py"),
     ("  procrustes_sweep", "procrustes_sweep", "procrustes.py"),
 )
 

@@ -12,6 +12,7 @@ where ``x_i`` is the point moved rigidly by joint i. Bone lengths never change.
 from __future__ import annotations
 
 import numpy as np
+from scipy.linalg import cho_factor, cho_solve
 from scipy.spatial.transform import Rotation
 
 from . import skeleton as sk
@@ -80,9 +81,22 @@ def point_jacobian(levers: np.ndarray) -> np.ndarray:
     return jac
 
 
-def rotation_angles(pose: sk.Pose) -> np.ndarray:
-    """Angle (18,) radians of each local rotation."""
-    return np.linalg.norm(Rotation.from_matrix(pose.rotations).as_rotvec(), axis=1)
+def rotation_deviation(pose: sk.Pose, reference: sk.Pose, world: np.ndarray) -> np.ndarray:
+    """Each joint's local rotation relative to ``reference``, as a world-axis rotation
+    vector (18, 3) rad: what a step omega_k adds to first order. world: (18, 3, 3) the
+    pose's world rotations (sk.forward_kinematics)."""
+    parent_world = world[np.maximum(np.array(sk.PARENTS), 0)].copy()
+    parent_world[sk.ROOT] = np.eye(3)
+    rel = np.einsum("jab,jcb->jac", pose.rotations, reference.rotations)    # local * ref^T
+    rel_world = np.einsum("jab,jbc,jdc->jad", parent_world, rel, parent_world)
+    return Rotation.from_matrix(rel_world).as_rotvec()
+
+
+def solve_pd(h: np.ndarray, g: np.ndarray) -> np.ndarray:
+    """Solve h x = g for a symmetric positive definite (damped) h (57, 57). Cholesky:
+    several times faster than a general solve on this small system, above all on a
+    busy CPU."""
+    return cho_solve(cho_factor(h, check_finite=False), g, check_finite=False)
 
 
 def _skew(v: np.ndarray) -> np.ndarray:

@@ -113,30 +113,35 @@ def free_space_violations(points: np.ndarray, depth: np.ndarray | None, intrinsi
     return (observed > 0) & (observed > points[:, 2] + margin)
 
 
-def fit_energy(model: np.ndarray, model_normals: np.ndarray, data: np.ndarray,
-               truncation: float = 0.1, data_tree: cKDTree | None = None,
-               free_space: np.ndarray | None = None) -> float:
-    """The objective E(b) reported and guarded as never increasing, m^2.
+def data_energy(model: np.ndarray, model_normals: np.ndarray, data: np.ndarray,
+                truncation: float = 0.1, model_tree: cKDTree | None = None) -> float:
+    """The data term D(b) of E(b), m^2 (its square root is the reported rmse_m).
 
-    The mean squared distance between corresponding points: each data point (N, 3)
-    to the posed visible model (M, 3) (point-to-plane to its nearest model vertex,
-    with unit normals (M, 3); never less than a third of the point distance, against
-    tangent slip), plus, for visible model points where the camera saw through
-    (``free_space``, (M,) bool), their squared distance to the nearest data point,
-    averaged over the visible model (a limb put where the camera sees a wall costs).
-    Distances are truncated at ``truncation`` m, so stray points count as a constant.
+    The mean over the data points (N, 3) of the squared distance to the posed visible
+    model (M, 3): point-to-plane to the nearest model point (unit normals (M, 3)),
+    never less than a third of the point distance (against tangent slip), truncated at
+    ``truncation`` m so stray points count as a constant. NaN without points.
     """
     if len(data) == 0 or len(model) == 0:
         return float("nan")
     t2 = truncation ** 2
-    dist, idx = cKDTree(model).query(data, distance_upper_bound=truncation)
+    tree = model_tree if model_tree is not None else cKDTree(model)
+    dist, idx = tree.query(data, distance_upper_bound=truncation)
     ok = np.isfinite(dist)
     d2 = np.full(len(data), t2)
     plane = np.einsum("ij,ij->i", data[ok] - model[idx[ok]], model_normals[idx[ok]])
     d2[ok] = np.maximum(plane ** 2, (dist[ok] / 3.0) ** 2)
-    e = float(d2.mean())
-    if free_space is not None and free_space.any():
-        tree = data_tree if data_tree is not None else cKDTree(data)
-        back, _ = tree.query(model[free_space], distance_upper_bound=truncation)
-        e += float((np.minimum(back, truncation) ** 2).sum() / len(model))
-    return e
+    return float(d2.mean())
+
+
+def free_space_energy(model: np.ndarray, free_space: np.ndarray, data: np.ndarray,
+                      truncation: float = 0.1, data_tree: cKDTree | None = None) -> float:
+    """The free-space term of E(b), m^2: for the visible model points (M, 3) where the
+    camera saw through (``free_space`` (M,) bool), their squared distance to the nearest
+    data point (N, 3), truncated at ``truncation`` m, summed over them and divided by M
+    (a limb put where the camera sees a wall costs). 0 when none."""
+    if len(model) == 0 or not free_space.any() or len(data) == 0:
+        return 0.0
+    tree = data_tree if data_tree is not None else cKDTree(data)
+    back, _ = tree.query(model[free_space], distance_upper_bound=truncation)
+    return float((np.minimum(back, truncation) ** 2).sum() / len(model))

@@ -32,7 +32,8 @@ def choose_start(model, points: np.ndarray, intrinsics: Intrinsics,
                  tracker_joints: np.ndarray | None, previous: sk.Pose | None,
                  settings) -> Start:
     """The best start for one frame. points (N, 3) m: the frame's body points."""
-    from .fit import _energy, pose_from_joints, voxel_sample
+    from .fitmodel import pose_energy, voxel_sample
+    from .ik import pose_from_joints
 
     if len(points) < 50:
         raise DepthPoseError(f"only {len(points)} body points in view: too few to fit")
@@ -40,7 +41,7 @@ def choose_start(model, points: np.ndarray, intrinsics: Intrinsics,
     rest = model.rig.rest_joints
 
     def energy(pose):
-        return _energy(model, sk.skinning_transforms(rest, pose), data, intrinsics, settings)[0]
+        return pose_energy(model, pose, data, intrinsics, settings).total
 
     candidates: list[Start] = []
     if tracker_joints is not None and np.isfinite(tracker_joints).all(axis=1).sum() >= 5:

@@ -329,7 +329,7 @@ def fit_sequence(capture: Capture, rig, background, settings: PipelineSettings,
             + list(result.notes)
         if tracker_note:
             notes.append(tracker_note)
-        if result.rmse >= result.rmse_init:
+        if result.energies[-1] >= result.energies[0]:    # E(b), the objective it guards
             notes.append("the fit did not improve on its start: the start is kept")
         seconds = time.perf_counter() - t0
         fits.append(result)
@@ -373,7 +373,7 @@ def _smooth_sequence(model, capture, fits, frame_data, records, settings, result
     (SMOOTH_RMSE_SLACK); re-score and rewrite the frames."""
     from dataclasses import replace as dc_replace
 
-    from .fit import _energy
+    from .fitmodel import pose_energy
     from .temporal import clean_motion
 
     rest = model.rig.rest_joints
@@ -394,8 +394,9 @@ def _smooth_sequence(model, capture, fits, frame_data, records, settings, result
             depth = capture.depth(capture.poses[k])
 
             def rmse_of(p):
-                return float(np.sqrt(_energy(model, sk.skinning_transforms(rest, p), data,
-                                             capture.intrinsics, settings.fit, None, depth)[0]))
+                # rmse_m: the data term (fitmodel), as the fit reports it
+                return float(np.sqrt(pose_energy(model, p, data, capture.intrinsics,
+                                                 settings.fit, None, depth).data))
 
             own = rmse_of(fits[k].pose)
             chosen, rmse, note = pose, rmse_of(pose), f"motion cleaned ({settings.smooth:g} Hz)"

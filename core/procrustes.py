@@ -20,6 +20,8 @@ import numpy as np
 
 from . import correspond
 from . import skeleton as sk
+from .fitmodel import FrameFit, energy
+from .ik import pose_from_joints
 
 
 def weighted_procrustes(v: np.ndarray, q: np.ndarray, w: np.ndarray, c: np.ndarray,
@@ -84,18 +86,19 @@ def free_joint_positions(rest_joints: np.ndarray, rot: np.ndarray, trans: np.nda
 
 def fit_free_transforms(model, data: np.ndarray, init_pose: sk.Pose, intrinsics, settings,
                         t0: float, cancel=None):
-    """The paper solver's frame fit; returns a ``fit.FrameFit`` (see fit.fit_frame).
+    """The paper solver's frame fit; returns a ``FrameFit`` (see fit.fit_frame).
 
+    model: a fitmodel.FitModel; data: the frame's data sample (N, 3) m. E(b) here is
+    the data term alone (no free-space term), so ``energies`` are also its data terms.
     A fitted joint is where its own transform and its parent's put it, averaged (the
     two should agree at the joint; the root has only its own); ``pose`` is the
     articulated pose nearest those joints (what an armature can hold).
     """
-    from .fit import FrameFit, _energy, pose_from_joints
-
     rest_joints = model.rig.rest_joints
     rot, trans = sk.skinning_transforms(rest_joints, init_pose)
-    e, verts, normals, vis, _ = _energy(model, (rot, trans), data, intrinsics, settings)
-    energies = [e]
+    start = energy(model, (rot, trans), data, intrinsics, settings)
+    verts, vis = start.verts, start.visible
+    energies = [start.total]
     sigma = settings.sigma_start
     converged, notes, iterations = False, [], 0
     for iterations in range(1, settings.max_iterations + 1):
@@ -114,14 +117,14 @@ def fit_free_transforms(model, data: np.ndarray, init_pose: sk.Pose, intrinsics,
         new_rot, new_trans = procrustes_sweep(model.sample_rest[sample_vis],
                                               model.sample_weights[sample_vis],
                                               tg.targets, tg.weights, rot, trans)
-        e_new, v_new, n_new, vis_new, _ = _energy(model, (new_rot, new_trans), data, intrinsics, settings)
-        accepted = e_new <= energies[-1]
+        trial = energy(model, (new_rot, new_trans), data, intrinsics, settings)
+        accepted = trial.total <= energies[-1]
         if accepted:
-            gain = (energies[-1] - e_new) / max(energies[-1], 1e-12)
-            rot, trans, verts, normals, vis = new_rot, new_trans, v_new, n_new, vis_new
+            gain = (energies[-1] - trial.total) / max(energies[-1], 1e-12)
+            rot, trans, verts, vis = new_rot, new_trans, trial.verts, trial.visible
         else:
             gain = 0.0
-        energies.append(e_new if accepted else energies[-1])
+        energies.append(trial.total if accepted else energies[-1])
         if sigma <= settings.sigma_end * 1.0001 and gain < settings.tolerance:
             converged = True
             break
@@ -134,4 +137,4 @@ def fit_free_transforms(model, data: np.ndarray, init_pose: sk.Pose, intrinsics,
     return FrameFit(pose=pose_from_joints(rest_joints, joints), joints=joints, init_pose=init_pose,
                     init_joints=init_joints, energies=tuple(energies), iterations=iterations,
                     converged=converged, seconds=time.perf_counter() - t0, notes=tuple(notes),
-                    free_transforms=(rot, trans))
+                    free_transforms=(rot, trans), data_energies=tuple(energies))
