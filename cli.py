@@ -338,7 +338,8 @@ def _add_synth_parser(sub) -> None:
     synth.add_argument("--no-noise", action="store_true", help="write noise-free depth")
     synth.add_argument("--motion", choices=MOTIONS, metavar="NAME",
                        help="pose frames as a depth video of this motion at 30 fps, one of "
-                            f"{', '.join(MOTIONS)} (generated bodies; default: still poses)")
+                            f"{', '.join(MOTIONS)} (a library body moves through the generator's "
+                            "weights on its true joints; default: still poses)")
     synth.add_argument("--motion-frames", type=int, default=60, metavar="N",
                        help="frames of the --motion video (default 60, 2 s)")
     synth.add_argument("--overwrite", action="store_true", help="replace OUT and OUT.truth")

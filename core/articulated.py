@@ -30,9 +30,12 @@ for _i in range(sk.NUM_JOINTS):
 STRICT_ANCESTOR = SUBTREE.T - np.eye(sk.NUM_JOINTS)
 
 
-def apply_update(pose: sk.Pose, rest_joints: np.ndarray, delta: np.ndarray) -> sk.Pose:
-    """The pose after a step ``delta`` (57,) (see module docstring)."""
-    _, world = sk.forward_kinematics(rest_joints, pose)
+def apply_update(pose: sk.Pose, rest_joints: np.ndarray, delta: np.ndarray,
+                 world: np.ndarray | None = None) -> sk.Pose:
+    """The pose after a step ``delta`` (57,) (see module docstring). world: the pose's
+    world rotations (18, 3, 3) if the caller has them (sk.forward_kinematics)."""
+    if world is None:
+        _, world = sk.forward_kinematics(rest_joints, pose)
     omega = delta[:-3].reshape(sk.NUM_JOINTS, 3)
     step = Rotation.from_rotvec(omega).as_matrix()             # (18, 3, 3) world-axis rotations
     parent_world = world[np.maximum(np.array(sk.PARENTS), 0)]
@@ -81,6 +84,40 @@ def point_jacobian(levers: np.ndarray) -> np.ndarray:
     return jac
 
 
+def normal_equations(levers: np.ndarray, normals: np.ndarray, resid_plane: np.ndarray,
+                     resid_point: np.ndarray, w_plane: np.ndarray, w_point: np.ndarray
+                     ) -> tuple[np.ndarray, np.ndarray]:
+    """J^T W J (57, 57) and J^T W r (57,) of the Gauss-Newton objective
+
+        sum_m w_plane_m (n_m . dx_m + r_plane_m)^2 + w_point_m |dx_m + r_point_m|^2
+
+    for M points with levers (M, 18, 3) m, unit normals (M, 3), residuals (M,) and
+    (M, 3) m, weights (M,) >= 0. The point-to-point part is formed from the levers'
+    Gram matrix G = sum w l_k l_j^T (one (54, M) x (M, 54) product), since
+    [l_k]x^T [l_j]x = (l_k . l_j) I - l_j l_k^T: no (3M, 57) Jacobian is built.
+    """
+    m = len(levers)
+    nj = sk.NUM_JOINTS
+    a = plane_jacobian(levers, normals)                                  # (M, 57)
+    aw = a * w_plane[:, None]
+    h = a.T @ aw
+    g = aw.T @ resid_plane
+    flat = levers.reshape(m, 3 * nj)
+    gram = (flat.T @ (flat * w_point[:, None])).reshape(nj, 3, nj, 3)   # [k, a, j, b]
+    trace = np.einsum("kaja->kj", gram)
+    rot = trace[:, None, :, None] * np.eye(3)[None, :, None, :] - gram.transpose(0, 3, 2, 1)
+    h[:-3, :-3] += rot.reshape(3 * nj, 3 * nj)
+    lever_sum = np.einsum("m,mkc->kc", w_point, levers)                 # (18, 3)
+    cross = _skew(lever_sum).reshape(3 * nj, 3)                          # sum w [l_k]x
+    h[:-3, -3:] += cross
+    h[-3:, :-3] += cross.T
+    h[-3:, -3:] += w_point.sum() * np.eye(3)
+    wr = resid_point * w_point[:, None]
+    g[:-3] += np.cross(levers, wr[:, None, :]).sum(axis=0).ravel()        # sum w l_k x r
+    g[-3:] += wr.sum(axis=0)
+    return h, g
+
+
 def rotation_deviation(pose: sk.Pose, reference: sk.Pose, world: np.ndarray) -> np.ndarray:
     """Each joint's local rotation relative to ``reference``, as a world-axis rotation
     vector (18, 3) rad: what a step omega_k adds to first order. world: (18, 3, 3) the
@@ -88,8 +125,26 @@ def rotation_deviation(pose: sk.Pose, reference: sk.Pose, world: np.ndarray) -> 
     parent_world = world[np.maximum(np.array(sk.PARENTS), 0)].copy()
     parent_world[sk.ROOT] = np.eye(3)
     rel = np.einsum("jab,jcb->jac", pose.rotations, reference.rotations)    # local * ref^T
-    rel_world = np.einsum("jab,jbc,jdc->jad", parent_world, rel, parent_world)
-    return Rotation.from_matrix(rel_world).as_rotvec()
+    rel_world = parent_world @ rel @ parent_world.transpose(0, 2, 1)
+    return rotvec(rel_world)
+
+
+def rotvec(r: np.ndarray) -> np.ndarray:
+    """Rotation vectors (..., 3) rad of rotation matrices (..., 3, 3): the log map, in
+    closed form (scipy's Rotation.from_matrix costs 0.5 ms for 18); within 1e-3 rad of a
+    half turn, where the closed form loses precision, scipy's."""
+    cos = np.clip((np.trace(r, axis1=-2, axis2=-1) - 1.0) / 2.0, -1.0, 1.0)
+    angle = np.arccos(cos)
+    axis = np.stack((r[..., 2, 1] - r[..., 1, 2], r[..., 0, 2] - r[..., 2, 0],
+                     r[..., 1, 0] - r[..., 0, 1]), axis=-1)          # 2 sin(angle) * axis
+    sin = np.sin(angle)
+    # angle / (2 sin angle), -> 1/2 at 0 (series 1/2 + angle^2 / 12)
+    scale = np.where(angle < 1e-4, 0.5 + angle ** 2 / 12.0, angle / (2.0 * np.maximum(sin, 1e-300)))
+    out = axis * scale[..., None]
+    near_pi = angle > np.pi - 1e-3
+    if near_pi.any():
+        out[near_pi] = Rotation.from_matrix(r[near_pi]).as_rotvec()
+    return out
 
 
 def solve_pd(h: np.ndarray, g: np.ndarray) -> np.ndarray:

@@ -410,16 +410,19 @@ def remove_planes(depth: np.ndarray, valid: np.ndarray, intrinsics: Intrinsics,
     line with a wall's plane is cut.
     """
     keep = valid.copy()
-    if len(background.planes) == 0:
+    if len(background.planes) == 0 or not valid.any():
         return keep
-    band = plane_band(depth, noise_of(background, intrinsics), settings).astype(np.float32)
+    box = _bbox(valid, 0, *valid.shape)          # only where there are valid pixels
+    d, k_box = depth[box], keep[box]
+    band = plane_band(d, noise_of(background, intrinsics), settings).astype(np.float32)
     for k, n_d in enumerate(background.planes):
-        signed = _ray_dot(intrinsics, tuple(n_d[:3])) * depth + n_d[3]
+        signed = _ray_dot(intrinsics, tuple(n_d[:3]))[box] * d + n_d[3]
         if k == background.floor or background.regions is None:
-            keep &= signed > band
+            k_box &= signed > band
         else:
-            keep &= ~(background.regions[k] & (np.abs(signed) < band)) & \
-                ~(background.regions[k] & (signed < 0))
+            region = background.regions[k][box]
+            k_box &= ~(region & (np.abs(signed) < band)) & ~(region & (signed < 0))
+    keep[box] = k_box
     return keep
 
 
@@ -1064,7 +1067,7 @@ def person_candidates(depth: np.ndarray, intrinsics: Intrinsics,
 def clean_frame(depth: np.ndarray, intrinsics: Intrinsics, background: Background | None = None,
                 settings: CleanSettings = CleanSettings(), prior: np.ndarray | None = None,
                 seed: int | None = None, skeleton: np.ndarray | None = None,
-                surface: bool = True) -> CleanFrame:
+                surface: bool = True, roi: tuple[slice, slice] | None = None) -> CleanFrame:
     """Clean one depth frame: (H, W) float32 metres -> the person's :class:`CleanFrame`.
 
     background: planes from :func:`fit_background` (fit once per capture and pass it:
@@ -1076,7 +1079,10 @@ def clean_frame(depth: np.ndarray, intrinsics: Intrinsics, background: Backgroun
     triangles, the curvature sample: left empty), for the per-frame fit. Raises
     NoPersonError when nothing person-like is left (the message says what the largest
     object looked like: "planar, 4.9 m wide: a wall?"). notes say when several people
-    were seen, and which was kept.
+    were seen, and which was kept. roi: (rows, cols) slices of the image to look in
+    alone (e.g. around the previous frame's person, for speed: the work scales with its
+    area); pixels outside count as having no reading, so a person cut by its edge
+    should be cleaned again without it (core.track does).
     """
     depth = np.asarray(depth, dtype=np.float32)
     h, w = depth.shape
@@ -1088,6 +1094,10 @@ def clean_frame(depth: np.ndarray, intrinsics: Intrinsics, background: Backgroun
     noise = noise_of(background, intrinsics)
     raw_valid = np.isfinite(depth) & (depth > 0)
     in_range = range_cut(depth, intrinsics, settings)
+    if roi is not None:
+        inside = np.zeros_like(in_range)
+        inside[roi] = True
+        in_range &= inside
     fg0 = remove_planes(depth, in_range, intrinsics, background, settings)
     if not fg0.any():
         raise NoPersonError("no person in view: nothing is left after removing the floor, "

@@ -114,16 +114,20 @@ def free_space_violations(points: np.ndarray, depth: np.ndarray | None, intrinsi
 
 
 def data_energy(model: np.ndarray, model_normals: np.ndarray, data: np.ndarray,
-                truncation: float = 0.1, model_tree: cKDTree | None = None) -> float:
+                truncation: float = 0.1, model_tree: cKDTree | None = None,
+                return_distances: bool = False):
     """The data term D(b) of E(b), m^2 (its square root is the reported rmse_m).
 
     The mean over the data points (N, 3) of the squared distance to the posed visible
     model (M, 3): point-to-plane to the nearest model point (unit normals (M, 3)),
     never less than a third of the point distance (against tangent slip), truncated at
     ``truncation`` m so stray points count as a constant. NaN without points.
+    return_distances: also return each datum's distance (N,) m to its nearest model
+    point (inf beyond ``truncation``).
     """
     if len(data) == 0 or len(model) == 0:
-        return float("nan")
+        nan = float("nan")
+        return (nan, np.full(len(data), np.inf)) if return_distances else nan
     t2 = truncation ** 2
     tree = model_tree if model_tree is not None else cKDTree(model)
     dist, idx = tree.query(data, distance_upper_bound=truncation)
@@ -131,7 +135,7 @@ def data_energy(model: np.ndarray, model_normals: np.ndarray, data: np.ndarray,
     d2 = np.full(len(data), t2)
     plane = np.einsum("ij,ij->i", data[ok] - model[idx[ok]], model_normals[idx[ok]])
     d2[ok] = np.maximum(plane ** 2, (dist[ok] / 3.0) ** 2)
-    return float(d2.mean())
+    return (float(d2.mean()), dist) if return_distances else float(d2.mean())
 
 
 def free_space_energy(model: np.ndarray, free_space: np.ndarray, data: np.ndarray,

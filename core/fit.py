@@ -38,12 +38,16 @@ from .rig import Rig
 def fit_frame(rig: Rig | FitModel, data_points: np.ndarray, init_pose: sk.Pose,
               intrinsics: Intrinsics, settings: FitSettings = FitSettings(),
               cancel: Callable[[], bool] | None = None, depth: np.ndarray | None = None,
-              sigma_start: float | None = None) -> FrameFit:
+              sigma_start: float | None = None, data_tree: cKDTree | None = None,
+              start_energy: Energy | None = None) -> FrameFit:
     """Fit the rig to one view's body points (N, 3) m, camera space, from ``init_pose``.
 
     depth: the frame's raw depth (H, W) m, for the free-space term (model points where
     the camera saw through cost); None leaves that term out. sigma_start: CPD sigma
     (m) of the first iteration instead of the settings' (wider for a rough start).
+    data_tree, start_energy: a cKDTree of the data sample fit_frame takes (voxel_sample
+    of data_points at data_spacing) and the E(b) of init_pose with this depth, when the
+    caller has them (core.track): saves building and evaluating them again.
 
     Returns the fit; when it ends no better than its start, the start is kept and a
     note says so.
@@ -56,12 +60,12 @@ def fit_frame(rig: Rig | FitModel, data_points: np.ndarray, init_pose: sk.Pose,
         paper = replace(settings, sigma_start=sigma_start) if sigma_start else settings
         return fit_free_transforms(model, data, init_pose, intrinsics, paper, t0, cancel)
 
-    data_tree = cKDTree(data)
+    data_tree = cKDTree(data) if data_tree is None else data_tree
 
     def evaluate(pose):
         return pose_energy(model, pose, data, intrinsics, settings, data_tree, depth)
 
-    state = _State(init_pose, evaluate(init_pose))
+    state = _State(init_pose, evaluate(init_pose) if start_energy is None else start_energy)
     trace = _Trace([state.energy], [state.e.data])
     notes: list[str] = []
     state, iterations, converged = _iterate(model, state, init_pose, data, data_tree, evaluate,
@@ -116,10 +120,10 @@ def _iterate(model, state: _State, init_pose, data, data_tree, evaluate, setting
     for iterations in range(1, max_iterations + 1):
         if cancel is not None and cancel():
             break
-        delta = _gauss_newton_step(model, state, init_pose, data, data_tree, sigma, settings)
+        delta, world = _gauss_newton_step(model, state, init_pose, data, data_tree, sigma, settings)
         accepted = None
         for scale in (1.0, 0.5, 0.25):
-            candidate = art.apply_update(state.pose, rest_joints, scale * delta)
+            candidate = art.apply_update(state.pose, rest_joints, scale * delta, world)
             trial = _State(candidate, evaluate(candidate))
             if trial.energy <= state.energy:
                 accepted = trial
@@ -143,6 +147,11 @@ def _iterate(model, state: _State, init_pose, data, data_tree, evaluate, setting
 #: futile one at 2.3x or more. 2.0 keeps a margin; it saves most of the restarts' time.
 RESTART_START_RATIO = 2.0
 
+#: Data farther than this (m) from the visible model are unexplained, and clusters of
+#: them link at this distance: 3 cm, about three times the fitted RMSE of a good frame
+#: (6-12 mm) and above the data spacing (2 cm), so a cluster is one piece of surface.
+RESTART_FAR = 0.03
+
 #: Limbs that get restarts when they fit badly: (name, joints of the chain, root first).
 LIMB_CHAINS = (
     ("left arm", ("ShoulderLeft", "ElbowLeft", "WristLeft")),
@@ -156,8 +165,8 @@ def _restart_limbs(model, state: _State, init_pose, data, data_tree, evaluate,
                    settings: FitSettings, trace: _Trace) -> tuple[_State, list[str]]:
     """Refit limbs toward data the fit left unexplained; keep what lowers E.
 
-    Data points farther than 3 cm from the visible model are grouped into connected
-    clusters (3 cm links); for each of the largest clusters (at least
+    Data points farther than RESTART_FAR from the visible model are grouped into
+    connected clusters (RESTART_FAR links); for each of the largest clusters (at least
     ``limb_unexplained`` points), every limb that can reach it is restarted with its
     end joint (wrist, ankle) moved by position fit to the cluster's far end; those
     starting within ``RESTART_START_RATIO`` of the current RMSE are fitted briefly, and
@@ -168,11 +177,10 @@ def _restart_limbs(model, state: _State, init_pose, data, data_tree, evaluate,
 
     rest_joints = model.rig.rest_joints
     notes = []
-    d_data, _ = cKDTree(state.e.verts[state.e.visible]).query(data, distance_upper_bound=0.1)
-    far = data[d_data > 0.03]
+    far = data[state.e.data_distance > RESTART_FAR]        # distances E(b) found (inf: > 0.1 m)
     if len(far) < settings.limb_unexplained:
         return state, notes
-    pairs = cKDTree(far).query_pairs(0.03, output_type="ndarray")
+    pairs = cKDTree(far).query_pairs(RESTART_FAR, output_type="ndarray")
     graph = coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(len(far),) * 2)
     count, labels = connected_components(graph, directed=False)
     sizes = np.bincount(labels, minlength=count)
@@ -216,7 +224,8 @@ def _restart_limbs(model, state: _State, init_pose, data, data_tree, evaluate,
 
 def _gauss_newton_step(model: FitModel, state: _State, init_pose: sk.Pose, data, data_tree,
                        sigma: float, settings: FitSettings) -> np.ndarray:
-    """One damped Gauss-Newton step (57,) on the correspondence objective."""
+    """One damped Gauss-Newton step (57,) on the correspondence objective, and the
+    state's world rotations (18, 3, 3)."""
     rest_joints = model.rig.rest_joints
     pose, verts, normals, vis = state.pose, state.e.verts, state.e.normals, state.e.visible
     rot, trans = sk.skinning_transforms(rest_joints, pose)
@@ -227,7 +236,7 @@ def _gauss_newton_step(model: FitModel, state: _State, init_pose: sk.Pose, data,
     n = normals[idx]
     w_lbs = model.sample_weights[sample_vis]
     if len(y) < 10:
-        return np.zeros(art.NUM_PARAMS)
+        return np.zeros(art.NUM_PARAMS), world
     if settings.correspondences == "cpd":
         tg = correspond.cpd_targets(y, data, sigma, settings.outlier_weight)
     else:
@@ -238,30 +247,30 @@ def _gauss_newton_step(model: FitModel, state: _State, init_pose: sk.Pose, data,
     cpd_w = tg.weights / max(tg.weights.sum(), 1e-9)
     targets = tg.targets
     if settings.correspondences == "cpd":
-        d_back, i_back = data_tree.query(y, distance_upper_bound=settings.truncation)
-        matched = np.isfinite(d_back) & state.e.free_space[idx]
+        # only the few points where the camera saw through need their nearest datum
+        free = np.nonzero(state.e.free_space[idx])[0]
+        matched = np.zeros(len(y), dtype=bool)
+        nearest = np.zeros_like(y)
+        if len(free):
+            d_back, i_back = data_tree.query(y[free], distance_upper_bound=settings.truncation)
+            hit = np.isfinite(d_back)
+            matched[free[hit]] = True
+            nearest[free[hit]] = data[i_back[hit]]
         back_w = matched / max(len(y), 1)
-        nearest = data[np.where(matched, i_back, 0)]
         p = cpd_w + back_w
         targets = np.where(p[:, None] > 0, (cpd_w[:, None] * targets + back_w[:, None] * nearest)
                            / np.maximum(p[:, None], 1e-12), y)
     else:
         p = cpd_w
     total = 1.0
-    per_joint = np.einsum("jab,mb->jma", rot, model.sample_rest[sample_vis]) + trans[:, None]
+    # each point moved rigidly by each joint (18, M, 3): one batched matmul
+    per_joint = np.matmul(model.sample_rest[sample_vis], rot.transpose(0, 2, 1)) + trans[:, None]
     levers = art.point_levers(w_lbs, per_joint, joints)
     a = settings.point_to_plane
-    m = len(y)
-    # Rows of the weighted least-squares system: one point-to-plane row and three
-    # point-to-point rows per model point, then one BLAS product for J^T J.
-    sw_plane = np.sqrt(a * p)
-    sw_point = np.repeat(np.sqrt((1 - a) * p), 3)
-    rows = np.concatenate((art.plane_jacobian(levers, n) * sw_plane[:, None],
-                           art.point_jacobian(levers).reshape(3 * m, -1) * sw_point[:, None]))
-    resid = np.concatenate((np.einsum("ij,ij->i", n, y - targets) * sw_plane,
-                            (y - targets).ravel() * sw_point))
-    h = rows.T @ rows
-    g = rows.T @ resid
+    # the weighted least-squares system of one point-to-plane and one point-to-point
+    # term per model point
+    r = y - targets
+    h, g = art.normal_equations(levers, n, np.einsum("ij,ij->i", n, r), r, a * p, (1 - a) * p)
     # Pose prior toward the start, strong where a part has little data (weights in
     # the solver's sample owned by each joint), negligible where it is well seen.
     support = np.bincount(model.sample_owner[sample_vis], weights=p, minlength=sk.NUM_JOINTS)
@@ -272,4 +281,4 @@ def _gauss_newton_step(model: FitModel, state: _State, init_pose: sk.Pose, data,
     h += np.diag(prior_diag)
     g += np.concatenate(((prior[:, None] * deviation).ravel(), np.zeros(3)))
     h += np.diag(settings.damping * np.diag(h) + 1e-9)
-    return -art.solve_pd(h, g)
+    return -art.solve_pd(h, g), world

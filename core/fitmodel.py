@@ -42,6 +42,10 @@ class FitSettings:
     max_iterations: int = 8
     tolerance: float = 5e-3                # stop when E drops by less than this fraction
     sigma_start: float = 0.025             # CPD sigma at the first iteration
+    # ... of a warm start, a sequence's frame starting from the previous frame's fit
+    # (core.track): the pose is already within the frame-to-frame motion.
+    warm_sigma_start: float = 0.012
+    warm_max_iterations: int = 8           # iterations of a warm start at most
     # ... annealed geometrically down to this. 8 mm: over the six calibration library
     # bodies (84 frames, whole pipeline) MPJPE 19.0 mm at 12 mm, 18.8 at 8, 19.0 at 6.
     sigma_end: float = 0.008
@@ -148,7 +152,9 @@ class FitModel:
 class Energy:
     """E(b) of one pose (``total`` = ``data`` + free-space term, m^2) and what it was
     computed from: posed fit points (P, 3) m, unit normals (P, 3), visible (P,) bool,
-    free-space violations (P,) bool (visible points where the camera saw through)."""
+    free-space violations (P,) bool (visible points where the camera saw through), and
+    each datum's distance (N,) m to the nearest visible fit point (inf beyond the
+    truncation)."""
 
     total: float
     data: float
@@ -156,6 +162,7 @@ class Energy:
     normals: np.ndarray
     visible: np.ndarray
     free_space: np.ndarray
+    data_distance: np.ndarray
 
 
 def energy(model: FitModel, transforms: tuple[np.ndarray, np.ndarray], data: np.ndarray,
@@ -168,9 +175,10 @@ def energy(model: FitModel, transforms: tuple[np.ndarray, np.ndarray], data: np.
     vis = correspond.visible_points(verts, normals, intrinsics)
     free = np.zeros(len(verts), dtype=bool)
     free[vis] = correspond.free_space_violations(verts[vis], depth, intrinsics)
-    d = correspond.data_energy(verts[vis], normals[vis], data, settings.truncation)
+    d, dist = correspond.data_energy(verts[vis], normals[vis], data, settings.truncation,
+                                     return_distances=True)
     f = correspond.free_space_energy(verts[vis], free[vis], data, settings.truncation, data_tree)
-    return Energy(d + f, d, verts, normals, vis, free)
+    return Energy(d + f, d, verts, normals, vis, free, dist)
 
 
 def pose_energy(model: FitModel, pose: sk.Pose, data: np.ndarray, intrinsics: Intrinsics,

@@ -16,7 +16,8 @@ TORSO = ("ShoulderCenter", "Spine", "HipCenter", "ShoulderLeft", "ShoulderRight"
 
 
 def pose_from_joints(rest_joints: np.ndarray, target_joints: np.ndarray,
-                     iterations: int = 40, regularise: float = 1e-3) -> sk.Pose:
+                     iterations: int = 40, regularise: float = 1e-3,
+                     tolerance: float = 1e-6) -> sk.Pose:
     """The rig pose whose joints best match target joints (18, 3) m (NaN = absent).
 
     Fits positions, not just bone directions, so errors do not add up along chains:
@@ -25,7 +26,8 @@ def pose_from_joints(rest_joints: np.ndarray, target_joints: np.ndarray,
     excepted): what the joints do not determine (a bone's twist, the pelvis turned
     about the hip line with the thighs turned back) stays near rest instead of
     drifting; it costs 2-4 mm on exact targets (0 turns it off). Joints that move no
-    joint (the leaves' own rotations) stay at rest.
+    joint (the leaves' own rotations) stay at rest. tolerance: stop when a step lowers the cost by less than this fraction (1e-6:
+    sub-micrometre changes).
     """
     rest = np.asarray(rest_joints, dtype=np.float64)
     valid = np.all(np.isfinite(target_joints), axis=1)
@@ -53,22 +55,22 @@ def pose_from_joints(rest_joints: np.ndarray, target_joints: np.ndarray,
         dev = art.rotation_deviation(p, identity, world) if regularise > 0 \
             else np.zeros((sk.NUM_JOINTS, 3))
         return float((((joints - t) * w[:, None]) ** 2).sum() + (reg[:, None] * dev ** 2).sum()), \
-            joints, dev
+            joints, dev, world
 
-    current, joints, dev = cost(pose)
+    current, joints, dev, world = cost(pose)
     reg_diag = np.concatenate((np.repeat(reg, 3), np.zeros(3)))
     damping = 1e-3
     for _ in range(iterations):      # Levenberg-Marquardt: a step must lower the cost
-        jac = art.joint_jacobian(joints) * w[:, None, None]       # (18, 3, 57)
-        r = (joints - t) * w[:, None]
-        h = np.einsum("iap,iaq->pq", jac, jac) + np.diag(reg_diag)
-        g = np.einsum("iap,ia->p", jac, r) + np.concatenate(((reg[:, None] * dev).ravel(), np.zeros(3)))
+        jac = (art.joint_jacobian(joints) * w[:, None, None]).reshape(-1, art.NUM_PARAMS)  # (54, 57)
+        r = ((joints - t) * w[:, None]).ravel()
+        h = jac.T @ jac + np.diag(reg_diag)
+        g = jac.T @ r + np.concatenate(((reg[:, None] * dev).ravel(), np.zeros(3)))
         delta = -art.solve_pd(h + np.diag(damping * np.diag(h) + 1e-9), g)
-        candidate = art.apply_update(pose, rest, delta)
-        new, new_joints, new_dev = cost(candidate)
+        candidate = art.apply_update(pose, rest, delta, world)
+        new, new_joints, new_dev, new_world = cost(candidate)
         if new < current:
-            pose, joints, dev = candidate, new_joints, new_dev
-            converged = current - new < 1e-6 * current + 1e-12   # sub-micrometre changes
+            pose, joints, dev, world = candidate, new_joints, new_dev, new_world
+            converged = current - new < tolerance * current + 1e-12
             current = new
             damping = max(damping / 3, 1e-7)
             if converged:

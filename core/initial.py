@@ -26,12 +26,18 @@ class Start:
     energy: float
     notes: tuple[str, ...] = ()
     sigma_start: float | None = None
+    evaluation: object = None           # its fitmodel.Energy, to start the fit with
 
 
 def choose_start(model, points: np.ndarray, intrinsics: Intrinsics,
                  tracker_joints: np.ndarray | None, previous: sk.Pose | None,
-                 settings) -> Start:
-    """The best start for one frame. points (N, 3) m: the frame's body points."""
+                 settings, depth: np.ndarray | None = None, data_tree=None) -> Start:
+    """The best start for one frame. points (N, 3) m: the frame's body points.
+
+    depth: the frame's raw depth (H, W) m: the candidates' E(b) then has the fit's
+    free-space term (and ``evaluation`` can start the fit). data_tree: a cKDTree of the
+    points' data sample (as sampled here; core.track passes both).
+    """
     from .fitmodel import pose_energy, voxel_sample
     from .ik import pose_from_joints
 
@@ -41,24 +47,34 @@ def choose_start(model, points: np.ndarray, intrinsics: Intrinsics,
     rest = model.rig.rest_joints
 
     def energy(pose):
-        return pose_energy(model, pose, data, intrinsics, settings).total
+        return pose_energy(model, pose, data, intrinsics, settings, data_tree, depth)
 
     candidates: list[Start] = []
     if tracker_joints is not None and np.isfinite(tracker_joints).all(axis=1).sum() >= 5:
         candidates.append(_tracker_start(rest, tracker_joints, energy, pose_from_joints))
     if previous is not None:
-        candidates.append(Start(previous, "previous frame", energy(previous)))
+        e = energy(previous)
+        candidates.append(Start(previous, "previous frame", e.total, evaluation=e))
     if not candidates:
         candidates.append(_automatic_start(rest, model.rest_points, data, energy))
     best = min(candidates, key=lambda c: c.energy)
     return best
 
 
+#: The tracker start's inverse kinematics stops when a step lowers its cost (about 18
+#: joints x (30 mm)^2 against a tracker's skeleton: its bones are not the rig's) by less
+#: than this fraction: 0.3 mm of joint motion, far below what the fit then moves (the
+#: default 1e-6 takes 1.5-3x the iterations for micrometres).
+TRACKER_IK_TOLERANCE = 1e-4
+
+
 def _tracker_start(rest, tracker_joints, energy, pose_from_joints) -> Start:
     """The tracker's skeleton fitted by position (its gross limb errors are caught
     after the fit, by the limb restarts of fit.fit_frame)."""
-    pose = pose_from_joints(rest, np.array(tracker_joints, dtype=np.float64))
-    return Start(pose, "tracker skeleton", energy(pose))
+    pose = pose_from_joints(rest, np.array(tracker_joints, dtype=np.float64),
+                            tolerance=TRACKER_IK_TOLERANCE)
+    e = energy(pose)
+    return Start(pose, "tracker skeleton", e.total, evaluation=e)
 
 
 def _automatic_start(rest, rest_points, data, energy) -> Start:
@@ -80,6 +96,7 @@ def _automatic_start(rest, rest_points, data, energy) -> Start:
         translation = target - rest_centre + (rot[sk.ROOT] @ (root - rest_centre) - (root - rest_centre))
         pose = sk.Pose(rot, translation)
         e = energy(pose)
-        if best is None or e < best.energy:
-            best = Start(pose, f"automatic (facing {yaw} deg)", e, sigma_start=0.06)
+        if best is None or e.total < best.energy:
+            best = Start(pose, f"automatic (facing {yaw} deg)", e.total, sigma_start=0.06,
+                         evaluation=e)
     return best

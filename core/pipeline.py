@@ -19,8 +19,7 @@ import numpy as np
 from . import skeleton as sk
 from .capture import Capture, FrameFiles, open_capture
 from .errors import DepthPoseError
-from .fit import FitModel, FitSettings, FrameFit, fit_frame, voxel_sample
-from .initial import choose_start
+from .fit import FitModel, FitSettings, FrameFit, voxel_sample
 from .results import FitState, FrameResult, ResultsFolder
 
 Progress = Callable[[float, str], bool]
@@ -270,14 +269,14 @@ def fit_sequence(capture: Capture, rig, background, settings: PipelineSettings,
     data: _smooth_sequence) and the entries rewritten.
     Returns one FrameFit (or None) per frame.
     """
-    from .clean import CleanSettings, NoPersonError, clean_frame, is_plausible_person
+    from .track import fit_depth_frame
 
     model = FitModel(rig, settings.fit)
     fits: list[FrameFit | None] = []
     frame_data: dict[int, np.ndarray] = {}     # data samples (K, 3), for re-scoring smoothed poses
     records: dict[int, FrameResult] = {}
     previous = None
-    prior_centre = None
+    box = None                                 # where the last frame's person was (core.track)
     n = len(capture.poses)
     started = time.perf_counter()
     for k, frame in enumerate(capture.poses):
@@ -297,26 +296,9 @@ def fit_sequence(capture: Capture, rig, background, settings: PipelineSettings,
         try:
             depth = capture.depth(frame)
             tracker_joints, tracker_note = _frame_tracker(capture, frame)
-            # where the person is and how their body runs: the tracker's skeleton, or else
-            # the previous fit's, keeps a body the depth splits (a squat) in one piece
-            hint = tracker_joints if tracker_joints is not None and np.isfinite(tracker_joints).any() \
-                else (previous.joints if previous is not None else None)
-            if hint is not None:
-                prior_centre = np.nanmean(hint, axis=0)
-            cleaned = clean_frame(depth, capture.intrinsics, background, CleanSettings(),
-                                  prior=prior_centre, skeleton=hint, surface=False)
-            # never fit a wall: the data points themselves must be person-like
-            person, why = is_plausible_person(cleaned.points, background.floor_plane,
-                                              background.noise, cleaned.touches_border)
-            if not person:
-                raise NoPersonError(f"{depth_rel}: {why}")
-            start = choose_start(model, cleaned.points, capture.intrinsics, tracker_joints,
-                                 previous.pose if previous is not None else None, settings.fit)
-            result = fit_frame(model, cleaned.points, start.pose, capture.intrinsics, settings.fit,
-                               depth=depth, sigma_start=start.sigma_start)
-            if not (np.isfinite(result.joints).all() and np.isfinite(result.energies).all()):
-                raise DepthPoseError(f"{depth_rel}: the fit diverged (non-finite joints or "
-                                     "energy); the frame is left out")
+            tracked = fit_depth_frame(model, depth, capture.intrinsics, background, tracker_joints,
+                                      previous, settings.fit, box=box, name=depth_rel)
+            cleaned, start, result = tracked.cleaned, tracked.start, tracked.fit
         except DepthPoseError as exc:
             fits.append(None)
             if state is not None:
@@ -333,8 +315,7 @@ def fit_sequence(capture: Capture, rig, background, settings: PipelineSettings,
             notes.append("the fit did not improve on its start: the start is kept")
         seconds = time.perf_counter() - t0
         fits.append(result)
-        previous = result
-        prior_centre = cleaned.centroid
+        previous, box = result, tracked.box
         if settings.smooth > 0:
             # what re-scoring needs: the fit's data sample (the depth is read again from
             # disk then), so a long sequence does not hold every frame's image and points

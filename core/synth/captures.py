@@ -461,7 +461,8 @@ def write_synthetic_capture(out, seed: int = 0, turntable_frames: int = 60, pose
     depth. camera_height (m), camera_tilt (deg, pitch down; negative looks up),
     camera_roll (deg) replace the drawn camera. ``motion``: a synth_motion.MOTIONS name:
     the pose frames are that motion at 30 fps (a depth video; one place and yaw for
-    all frames, generated bodies only). Returns (capture folder, truth folder).
+    all frames; a library body moves through the generator's weights on its true joints,
+    as its turntable sway does). Returns (capture folder, truth folder).
     """
     out = Path(out)
     truth_dir = out.with_name(out.name + ".truth")
@@ -483,8 +484,6 @@ def write_synthetic_capture(out, seed: int = 0, turntable_frames: int = 60, pose
             raise DepthPoseError("height, build and sex describe a generated body; a library "
                                  "body (--body) has its own: leave them out")
         lib = body if isinstance(body, LibraryBody) else load_library_body(body)
-    if motion is not None and lib is not None:
-        raise DepthPoseError("a motion (--motion) moves a generated body; leave out --body")
     for folder in (out, truth_dir):
         if folder.exists():
             if not overwrite:

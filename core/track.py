@@ -1,0 +1,158 @@
+"""One pose frame, fast: decoded depth image -> cleaned body points -> start -> fitted pose.
+
+``fit_depth_frame`` is the per-frame path of a sequence (``pipeline.fit_sequence``) and
+of a single frame (Blender's "Fit current frame"). What a frame passes on to the next
+(``Tracked``): its fit (the next frame's warm start) and the image box the person was
+found in (the next frame is cleaned inside it, widened, instead of the whole image).
+
+What makes it fast, compared with cleaning and fitting each frame from scratch:
+- cleaning only inside the box of the previous frame's person and of this frame's
+  tracker skeleton, widened by ``BOX_MARGIN`` (cleaned again on the whole image when
+  the person found reaches the box's edge, or nothing is found in it);
+- one data sample and one KD-tree of it per frame, shared by the start's candidates
+  and the fit; the chosen start's E(b) is the fit's first;
+- the tracker's skeleton fitted by inverse kinematics from the previous fit;
+- a warm start (the previous frame's pose won) begins with a narrower CPD sigma
+  (``FitSettings.warm_sigma_start``): fewer iterations to convergence.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, replace
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from .capture import Intrinsics
+from .clean import CleanFrame, CleanSettings, NoPersonError, clean_frame, is_plausible_person
+from .errors import DepthPoseError
+from .fit import fit_frame
+from .fitmodel import FitModel, FitSettings, FrameFit, voxel_sample
+from .initial import Start, choose_start
+
+#: Widening (m, at the person's nearest depth) of the box the next frame is cleaned in.
+#: It must hold the person's motion between two frames beyond what the box already
+#: holds (the previous mask and the current tracker skeleton): a hand at 5 m/s, fast
+#: for anything but a punch (about 8 m/s), moves 0.17 m in a frame at 30 fps; the
+#: tracker's gross limb errors are 0.1-0.25 m (DESIGN.md). 0.3 m covers both; a
+#: person found touching the box's edge is cleaned again on the whole image, so this
+#: sets only how often that happens, never what is found.
+BOX_MARGIN = 0.3
+
+
+@dataclass(frozen=True)
+class Tracked:
+    """One frame's result: the cleaned person, the chosen start, the fit, the box
+    (rows, cols slices) to clean the next frame in, and wall seconds from the depth
+    image to the fit (cleaning, start, correspondences, solver)."""
+
+    cleaned: CleanFrame
+    start: Start
+    fit: FrameFit
+    box: tuple[slice, slice] | None
+    seconds: float
+
+
+def fit_depth_frame(model: FitModel, depth: np.ndarray, intrinsics: Intrinsics, background,
+                    tracker_joints: np.ndarray | None = None, previous: FrameFit | None = None,
+                    settings: FitSettings = FitSettings(), box: tuple[slice, slice] | None = None,
+                    prior: np.ndarray | None = None,
+                    clean_settings: CleanSettings = CleanSettings(), name: str = "") -> Tracked:
+    """Fit one decoded depth frame (H, W) m.
+
+    model: ``FitModel(rig, settings)``, built once per rig; background: the capture's
+    ``clean.fit_background`` (``pipeline.pose_background``), once per capture;
+    tracker_joints (18, 3) m camera space, NaN = absent, or None; previous: the last
+    frame's fit (a sequence), or None; box: ``Tracked.box`` of the last frame, or None
+    (the whole image); prior (3,) m: where the person was last seen (default: the
+    tracker's or the previous fit's joints' centre); name: the depth file, for messages.
+    Raises clean.NoPersonError when no person-like points are found, DepthPoseError
+    when the fit diverges.
+    """
+    t0 = time.perf_counter()
+    # where the person is and how their body runs: the tracker's skeleton, or else the
+    # previous fit's, keeps a body the depth splits (a squat) in one piece
+    hint = tracker_joints if tracker_joints is not None and np.isfinite(tracker_joints).any() \
+        else (previous.joints if previous is not None else None)
+    if prior is None and hint is not None:
+        prior = np.nanmean(hint, axis=0)
+    roi = _search_box(box, hint, intrinsics, depth.shape)
+    cleaned = None
+    if roi is not None:
+        try:
+            cleaned = clean_frame(depth, intrinsics, background, clean_settings, prior=prior,
+                                  skeleton=hint, surface=False, roi=roi)
+        except NoPersonError:
+            cleaned = None
+        if cleaned is not None and _reaches_edge(cleaned.mask, roi):
+            cleaned = None                     # the person may go on beyond the box
+    if cleaned is None:
+        cleaned = clean_frame(depth, intrinsics, background, clean_settings, prior=prior,
+                              skeleton=hint, surface=False)
+    person, why = is_plausible_person(cleaned.points, background.floor_plane, background.noise,
+                                      cleaned.touches_border)
+    if not person:                 # never fit a wall: the data must be person-like
+        raise NoPersonError(f"{name}: {why}" if name else why)
+    points = cleaned.points
+    data = points[voxel_sample(points, settings.data_spacing)] if settings.data_spacing > 0 \
+        else points
+    data_tree = cKDTree(data)
+    start = choose_start(model, data, intrinsics, tracker_joints,
+                         previous.pose if previous is not None else None, settings,
+                         depth=depth, data_tree=data_tree)
+    sigma, fit_settings = start.sigma_start, settings
+    if previous is not None and start.source == "previous frame":
+        sigma = settings.warm_sigma_start
+        fit_settings = replace(settings, max_iterations=min(settings.max_iterations,
+                                                            settings.warm_max_iterations))
+    result = fit_frame(model, data, start.pose, intrinsics, fit_settings, depth=depth,
+                       sigma_start=sigma, data_tree=data_tree, start_energy=start.evaluation)
+    if not (np.isfinite(result.joints).all() and np.isfinite(result.energies).all()):
+        raise DepthPoseError(f"{name + ': ' if name else ''}the fit diverged (non-finite joints "
+                             "or energy); the frame is left out")
+    return Tracked(cleaned, start, result, person_box(cleaned.mask), time.perf_counter() - t0)
+
+
+def person_box(mask: np.ndarray) -> tuple[slice, slice] | None:
+    """The (rows, cols) bounding box of a mask (H, W) bool, or None if empty."""
+    rows = np.flatnonzero(mask.any(axis=1))
+    if len(rows) == 0:
+        return None
+    cols = np.flatnonzero(mask.any(axis=0))
+    return slice(int(rows[0]), int(rows[-1]) + 1), slice(int(cols[0]), int(cols[-1]) + 1)
+
+
+def _search_box(box, joints, intrinsics: Intrinsics, shape) -> tuple[slice, slice] | None:
+    """The last person's box joined with the pixels of joints (18, 3) m (this frame's
+    tracker skeleton, else the previous fit's), widened by BOX_MARGIN at the nearest
+    joint's depth less 0.3 m (a hand reaching toward the camera); None (the whole image)
+    without a last box or joints."""
+    if box is None or joints is None:
+        return None
+    j = np.asarray(joints, dtype=np.float64)
+    j = j[np.isfinite(j).all(axis=1) & (j[:, 2] > intrinsics.depth_min)]
+    if len(j) == 0:
+        return None
+    h, w = shape
+    uv = intrinsics.project(j)
+    v0, v1 = min(box[0].start, int(uv[:, 1].min())), max(box[0].stop, int(uv[:, 1].max()) + 1)
+    u0, u1 = min(box[1].start, int(uv[:, 0].min())), max(box[1].stop, int(uv[:, 0].max()) + 1)
+    z_near = max(float(j[:, 2].min()) - 0.3, intrinsics.depth_min)
+    pad = int(np.ceil(BOX_MARGIN * max(intrinsics.fx, intrinsics.fy) / z_near))
+    return (slice(max(v0 - pad, 0), min(v1 + pad, h)), slice(max(u0 - pad, 0), min(u1 + pad, w)))
+
+
+def _reaches_edge(mask: np.ndarray, roi: tuple[slice, slice]) -> bool:
+    """Whether the mask touches an edge of roi that is not the image's edge."""
+    h, w = mask.shape
+    rs, cs = roi
+    edges = []
+    if rs.start > 0:
+        edges.append(mask[rs.start, cs])
+    if rs.stop < h:
+        edges.append(mask[rs.stop - 1, cs])
+    if cs.start > 0:
+        edges.append(mask[rs, cs.start])
+    if cs.stop < w:
+        edges.append(mask[rs, cs.stop - 1])
+    return any(e.any() for e in edges)
