@@ -43,9 +43,14 @@ class FitSettings:
     tolerance: float = 5e-3                # stop when E drops by less than this fraction
     sigma_start: float = 0.025             # CPD sigma at the first iteration
     # ... of a warm start, a sequence's frame starting from the previous frame's fit
-    # (core.track): the pose is already within the frame-to-frame motion.
+    # (core.track), and its iterations at most: the pose is already within the
+    # frame-to-frame motion. Calibration library bodies moving (synth --motion: petite
+    # squat, lanky wave, tall-athletic march, 40 frames each), MPJPE mean of the three /
+    # iterations a frame: 12 mm and 8 iterations 17.9 mm / 5.1, 8 mm and 8: 17.8 / 5.0,
+    # 12 mm and 3: 18.2 / 3.4, 8 mm and 3: 18.4 / 3.2, 16 mm and 3: 18.5 / 3.3; 12 mm and 2
+    # lost 1 mm on the squat. 3 iterations save a third of the fit's time for 0.4 mm.
     warm_sigma_start: float = 0.012
-    warm_max_iterations: int = 8           # iterations of a warm start at most
+    warm_max_iterations: int = 3
     # ... annealed geometrically down to this. 8 mm: over the six calibration library
     # bodies (84 frames, whole pipeline) MPJPE 19.0 mm at 12 mm, 18.8 at 8, 19.0 at 6.
     sigma_end: float = 0.008

@@ -31,13 +31,13 @@ from .fitmodel import FitModel, FitSettings, FrameFit, voxel_sample
 from .initial import Start, choose_start
 
 #: Widening (m, at the person's nearest depth) of the box the next frame is cleaned in.
-#: It must hold the person's motion between two frames beyond what the box already
-#: holds (the previous mask and the current tracker skeleton): a hand at 5 m/s, fast
-#: for anything but a punch (about 8 m/s), moves 0.17 m in a frame at 30 fps; the
-#: tracker's gross limb errors are 0.1-0.25 m (DESIGN.md). 0.3 m covers both; a
-#: person found touching the box's edge is cleaned again on the whole image, so this
-#: sets only how often that happens, never what is found.
-BOX_MARGIN = 0.3
+#: The box already holds the previous frame's person and this frame's tracker joints;
+#: the widening holds what lies beyond a joint: a hand beyond the wrist, 0.108 of the
+#: height (Drillis-Contini), 0.2 m at 1.85 m, more than the top of the head above the
+#: head joint. A person found touching the box's edge is cleaned again on the whole
+#: image, so this sets only how often that happens, never what is found (teen_march,
+#: 20 frames: 0.3 m 28 ms CPU a frame of cleaning, 0.15 m 22 ms, no frame cleaned twice).
+BOX_MARGIN = 0.2
 
 
 @dataclass(frozen=True)
