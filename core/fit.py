@@ -111,6 +111,13 @@ class _Trace:
         self.data.append(state.e.data)
 
 
+#: Fractions of a Gauss-Newton step tried, in turn, until one does not raise E(b). On
+#: three calibration library bodies moving (40 frames each) dropping the quarter step, or
+#: stopping a frame at the first refused step, saved no measurable time and cost 0.05-0.3
+#: mm MPJPE (about 1 step in 6 is refused at full length, near convergence).
+STEP_SCALES = (1.0, 0.5, 0.25)
+
+
 def _iterate(model, state: _State, init_pose, data, data_tree, evaluate, settings: FitSettings,
              sigma: float, max_iterations: int, trace: _Trace | None, cancel=None
              ) -> tuple[_State, int, bool]:
@@ -122,7 +129,7 @@ def _iterate(model, state: _State, init_pose, data, data_tree, evaluate, setting
             break
         delta, world = _gauss_newton_step(model, state, init_pose, data, data_tree, sigma, settings)
         accepted = None
-        for scale in (1.0, 0.5, 0.25):
+        for scale in STEP_SCALES:
             candidate = art.apply_update(state.pose, rest_joints, scale * delta, world)
             trial = _State(candidate, evaluate(candidate))
             if trial.energy <= state.energy:

@@ -14,6 +14,9 @@ What makes it fast, compared with cleaning and fitting each frame from scratch:
 - the tracker's skeleton fitted by inverse kinematics from the previous fit;
 - a warm start (the previous frame's pose won) begins with a narrower CPD sigma
   (``FitSettings.warm_sigma_start``): fewer iterations to convergence.
+
+Where the previous frame's fitted body lies, the capture's static background counts
+as unknown (a person moving in place is not background: ``_not_static_where``).
 """
 from __future__ import annotations
 
@@ -77,6 +80,9 @@ def fit_depth_frame(model: FitModel, depth: np.ndarray, intrinsics: Intrinsics, 
     if prior is None and hint is not None:
         prior = np.nanmean(hint, axis=0)
     roi = _search_box(box, hint, intrinsics, depth.shape)
+    if previous is not None and background.static is not None:
+        background = replace(background, static=_not_static_where(model, previous.pose,
+                                                                   background.static, intrinsics))
     cleaned = None
     if roi is not None:
         try:
@@ -111,6 +117,39 @@ def fit_depth_frame(model: FitModel, depth: np.ndarray, intrinsics: Intrinsics, 
         raise DepthPoseError(f"{name + ': ' if name else ''}the fit diverged (non-finite joints "
                              "or energy); the frame is left out")
     return Tracked(cleaned, start, result, person_box(cleaned.mask), time.perf_counter() - t0)
+
+
+#: Cell (pixels) of the previous fit's silhouette within which the capture's static
+#: background is set unknown (``_not_static_where``); the silhouette is the cells its fit
+#: points fall in, widened by one cell: 8-16 px, 5-10 cm at 2.5 m (Kinect v2), more than
+#: the 15 mm spacing of the fit points and a frame's motion of a limb at 1.5-3 m/s.
+SILHOUETTE_CELL = 8
+
+
+def _not_static_where(model: FitModel, pose, static: np.ndarray, intrinsics: Intrinsics
+                      ) -> np.ndarray:
+    """The static depth (H, W) m with 0 (unknown) where the previous frame's fitted body
+    lies in the image. A person marching or waving in place stays where they were, so
+    the first frames' static depth (clean.fit_background) holds their legs or torso, and
+    the cleaning cut them off as static background touching the person (held-out
+    dev_teen marching: 3.2k of 13k body points kept, a leg 0.3 m off for 9 frames):
+    where the tracked person was a frame ago is not known static background."""
+    from scipy import ndimage
+
+    from . import skeleton as sk
+
+    verts, _ = model.transform(*sk.skinning_transforms(model.rig.rest_joints, pose))
+    verts = verts[verts[:, 2] > intrinsics.depth_min]
+    h, w = static.shape
+    c = SILHOUETTE_CELL
+    gh, gw = -(-h // c), -(-w // c)
+    uv = intrinsics.project(verts)
+    inside = (uv[:, 0] >= 0) & (uv[:, 0] < w) & (uv[:, 1] >= 0) & (uv[:, 1] < h)
+    grid = np.zeros((gh, gw), dtype=bool)
+    grid[(uv[inside, 1] // c).astype(np.int64), (uv[inside, 0] // c).astype(np.int64)] = True
+    grid = ndimage.binary_dilation(grid, structure=np.ones((3, 3), dtype=bool))
+    body = np.repeat(np.repeat(grid, c, axis=0), c, axis=1)[:h, :w]
+    return np.where(body, 0.0, static).astype(static.dtype)
 
 
 def person_box(mask: np.ndarray) -> tuple[slice, slice] | None:
