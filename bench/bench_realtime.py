@@ -36,7 +36,6 @@ from pathlib import Path
 
 import numpy as np
 
-from depth_pose.core import skeleton as sk
 from depth_pose.core import synth
 from depth_pose.core.capture import open_capture
 from depth_pose.core.fit import FitSettings

@@ -28,7 +28,7 @@ from . import articulated as art
 from . import correspond
 from . import skeleton as sk
 from .capture import Intrinsics
-from .fitmodel import (Energy, FitModel, FitSettings, FrameFit, energy,  # noqa: F401 (re-exported)
+from .fitmodel import (Energy, FitModel, FitSettings, FrameFit,  # noqa: F401 (re-exported)
                        pose_energy, voxel_sample)
 from .ik import pose_from_joints  # noqa: F401 (re-exported)
 from .procrustes import fit_free_transforms

@@ -103,6 +103,9 @@ def fit_depth_frame(model: FitModel, depth: np.ndarray, intrinsics: Intrinsics, 
     data = points[voxel_sample(points, settings.data_spacing)] if settings.data_spacing > 0 \
         else points
     data_tree = cKDTree(data)
+    # the tracker's skeleton stays a candidate in a sequence: on three calibration bodies
+    # moving, leaving it out when within 5 cm of the previous fit cost 0.7 mm MPJPE (2.2
+    # on a march) for no measurable time
     start = choose_start(model, data, intrinsics, tracker_joints,
                          previous.pose if previous is not None else None, settings,
                          depth=depth, data_tree=data_tree)
