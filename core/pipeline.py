@@ -276,7 +276,6 @@ def fit_sequence(capture: Capture, rig, background, settings: PipelineSettings,
     frame_data: dict[int, np.ndarray] = {}     # data samples (K, 3), for re-scoring smoothed poses
     records: dict[int, FrameResult] = {}
     previous = None
-    box = None                                 # where the last frame's person was (core.track)
     n = len(capture.poses)
     started = time.perf_counter()
     for k, frame in enumerate(capture.poses):
@@ -297,7 +296,7 @@ def fit_sequence(capture: Capture, rig, background, settings: PipelineSettings,
             depth = capture.depth(frame)
             tracker_joints, tracker_note = _frame_tracker(capture, frame)
             tracked = fit_depth_frame(model, depth, capture.intrinsics, background, tracker_joints,
-                                      previous, settings.fit, box=box, name=depth_rel)
+                                      previous, settings.fit, name=depth_rel)
             cleaned, start, result = tracked.cleaned, tracked.start, tracked.fit
         except DepthPoseError as exc:
             fits.append(None)
@@ -315,7 +314,7 @@ def fit_sequence(capture: Capture, rig, background, settings: PipelineSettings,
             notes.append("the fit did not improve on its start: the start is kept")
         seconds = time.perf_counter() - t0
         fits.append(result)
-        previous, box = result, tracked.box
+        previous = result
         if settings.smooth > 0:
             # what re-scoring needs: the fit's data sample (the depth is read again from
             # disk then), so a long sequence does not hold every frame's image and points

@@ -2,11 +2,11 @@
 
 ``fit_depth_frame`` is the per-frame path of a sequence (``pipeline.fit_sequence``) and
 of a single frame (Blender's "Fit current frame"). What a frame passes on to the next
-(``Tracked``): its fit (the next frame's warm start) and the image box the person was
-found in (the next frame is cleaned inside it, widened, instead of the whole image).
+is its fit alone: the next frame's warm start, and where in the image to look (the
+fitted body's silhouette), so a resumed run fits a frame as a run straight through.
 
 What makes it fast, compared with cleaning and fitting each frame from scratch:
-- cleaning only inside the box of the previous frame's person and of this frame's
+- cleaning only inside the box of the previous fit's silhouette and of this frame's
   tracker skeleton, widened by ``BOX_MARGIN`` (cleaned again on the whole image when
   the person found reaches the box's edge, or nothing is found in it);
 - one data sample and one KD-tree of it per frame, shared by the start's candidates
@@ -16,7 +16,7 @@ What makes it fast, compared with cleaning and fitting each frame from scratch:
   (``FitSettings.warm_sigma_start``): fewer iterations to convergence.
 
 Where the previous frame's fitted body lies, the capture's static background counts
-as unknown (a person moving in place is not background: ``_not_static_where``).
+as unknown (a person moving in place is not background: ``_silhouette``).
 """
 from __future__ import annotations
 
@@ -34,7 +34,7 @@ from .fitmodel import FitModel, FitSettings, FrameFit, voxel_sample
 from .initial import Start, choose_start
 
 #: Widening (m, at the person's nearest depth) of the box the next frame is cleaned in.
-#: The box already holds the previous frame's person and this frame's tracker joints;
+#: The box already holds the previous fit's body and this frame's tracker joints;
 #: the widening holds what lies beyond a joint: a hand beyond the wrist, 0.108 of the
 #: height (Drillis-Contini), 0.2 m at 1.85 m, more than the top of the head above the
 #: head joint. A person found touching the box's edge is cleaned again on the whole
@@ -45,9 +45,9 @@ BOX_MARGIN = 0.2
 
 @dataclass(frozen=True)
 class Tracked:
-    """One frame's result: the cleaned person, the chosen start, the fit, the box
-    (rows, cols slices) to clean the next frame in, and wall seconds from the depth
-    image to the fit (cleaning, start, correspondences, solver)."""
+    """One frame's result: the cleaned person, the chosen start, the fit, the image box
+    (rows, cols slices) the cleaning looked in (None: the whole image), and wall seconds
+    from the depth image to the fit (cleaning, start, correspondences, solver)."""
 
     cleaned: CleanFrame
     start: Start
@@ -58,16 +58,15 @@ class Tracked:
 
 def fit_depth_frame(model: FitModel, depth: np.ndarray, intrinsics: Intrinsics, background,
                     tracker_joints: np.ndarray | None = None, previous: FrameFit | None = None,
-                    settings: FitSettings = FitSettings(), box: tuple[slice, slice] | None = None,
-                    prior: np.ndarray | None = None,
+                    settings: FitSettings = FitSettings(), prior: np.ndarray | None = None,
                     clean_settings: CleanSettings = CleanSettings(), name: str = "") -> Tracked:
     """Fit one decoded depth frame (H, W) m.
 
     model: ``FitModel(rig, settings)``, built once per rig; background: the capture's
     ``clean.fit_background`` (``pipeline.pose_background``), once per capture;
     tracker_joints (18, 3) m camera space, NaN = absent, or None; previous: the last
-    frame's fit (a sequence), or None; box: ``Tracked.box`` of the last frame, or None
-    (the whole image); prior (3,) m: where the person was last seen (default: the
+    frame's fit (a sequence), or None (a single frame: the whole image is cleaned);
+    prior (3,) m: where the person was last seen (default: the
     tracker's or the previous fit's joints' centre); name: the depth file, for messages.
     Raises clean.NoPersonError when no person-like points are found, DepthPoseError
     when the fit diverges.
@@ -79,11 +78,14 @@ def fit_depth_frame(model: FitModel, depth: np.ndarray, intrinsics: Intrinsics, 
         else (previous.joints if previous is not None else None)
     if prior is None and hint is not None:
         prior = np.nanmean(hint, axis=0)
-    roi = _search_box(box, hint, intrinsics, depth.shape)
-    if previous is not None and background.static is not None:
-        background = replace(background, static=_not_static_where(model, previous.pose,
-                                                                   background.static, intrinsics))
-    cleaned = None
+    roi = None
+    if previous is not None:
+        body = _silhouette(model, previous.pose, intrinsics, depth.shape)
+        roi = _search_box(body, hint, intrinsics)
+        if background.static is not None:       # where the person was is not background
+            background = replace(background, static=np.where(body, 0.0, background.static)
+                                 .astype(background.static.dtype))
+    cleaned, used_roi = None, False
     if roi is not None:
         try:
             cleaned = clean_frame(depth, intrinsics, background, clean_settings, prior=prior,
@@ -92,6 +94,7 @@ def fit_depth_frame(model: FitModel, depth: np.ndarray, intrinsics: Intrinsics, 
             cleaned = None
         if cleaned is not None and _reaches_edge(cleaned.mask, roi):
             cleaned = None                     # the person may go on beyond the box
+        used_roi = cleaned is not None
     if cleaned is None:
         cleaned = clean_frame(depth, intrinsics, background, clean_settings, prior=prior,
                               skeleton=hint, surface=False)
@@ -119,66 +122,56 @@ def fit_depth_frame(model: FitModel, depth: np.ndarray, intrinsics: Intrinsics, 
     if not (np.isfinite(result.joints).all() and np.isfinite(result.energies).all()):
         raise DepthPoseError(f"{name + ': ' if name else ''}the fit diverged (non-finite joints "
                              "or energy); the frame is left out")
-    return Tracked(cleaned, start, result, person_box(cleaned.mask), time.perf_counter() - t0)
+    return Tracked(cleaned, start, result, roi if used_roi else None, time.perf_counter() - t0)
 
 
-#: Cell (pixels) of the previous fit's silhouette within which the capture's static
-#: background is set unknown (``_not_static_where``); the silhouette is the cells its fit
+#: Cell (pixels) of the previous fit's silhouette (``_silhouette``): the cells its fit
 #: points fall in, widened by one cell: 8-16 px, 5-10 cm at 2.5 m (Kinect v2), more than
 #: the 15 mm spacing of the fit points and a frame's motion of a limb at 1.5-3 m/s.
 SILHOUETTE_CELL = 8
 
 
-def _not_static_where(model: FitModel, pose, static: np.ndarray, intrinsics: Intrinsics
-                      ) -> np.ndarray:
-    """The static depth (H, W) m with 0 (unknown) where the previous frame's fitted body
-    lies in the image. A person marching or waving in place stays where they were, so
-    the first frames' static depth (clean.fit_background) holds their legs or torso, and
-    the cleaning cut them off as static background touching the person (held-out
-    dev_teen marching: 3.2k of 13k body points kept, a leg 0.3 m off for 9 frames):
-    where the tracked person was a frame ago is not known static background."""
+def _silhouette(model: FitModel, pose, intrinsics: Intrinsics, shape) -> np.ndarray:
+    """(H, W) bool: where a fitted body (its pose) lies in the image, coarsely.
+
+    Within it the capture's static background counts as unknown: a person marching or
+    waving in place stays where they were, so the first frames' static depth
+    (clean.fit_background) holds their legs or torso, and the cleaning cut them off as
+    static background touching the person (held-out dev_teen marching: 3.2k of 13k body
+    points kept, a leg 0.3 m off for 9 frames, MPJPE 28.5 mm; 12.5 mm with this).
+    """
     from scipy import ndimage
 
     from . import skeleton as sk
 
     verts, _ = model.transform(*sk.skinning_transforms(model.rig.rest_joints, pose))
     verts = verts[verts[:, 2] > intrinsics.depth_min]
-    h, w = static.shape
+    h, w = shape
     c = SILHOUETTE_CELL
-    gh, gw = -(-h // c), -(-w // c)
     uv = intrinsics.project(verts)
     inside = (uv[:, 0] >= 0) & (uv[:, 0] < w) & (uv[:, 1] >= 0) & (uv[:, 1] < h)
-    grid = np.zeros((gh, gw), dtype=bool)
+    grid = np.zeros((-(-h // c), -(-w // c)), dtype=bool)
     grid[(uv[inside, 1] // c).astype(np.int64), (uv[inside, 0] // c).astype(np.int64)] = True
     grid = ndimage.binary_dilation(grid, structure=np.ones((3, 3), dtype=bool))
-    body = np.repeat(np.repeat(grid, c, axis=0), c, axis=1)[:h, :w]
-    return np.where(body, 0.0, static).astype(static.dtype)
+    return np.repeat(np.repeat(grid, c, axis=0), c, axis=1)[:h, :w]
 
 
-def person_box(mask: np.ndarray) -> tuple[slice, slice] | None:
-    """The (rows, cols) bounding box of a mask (H, W) bool, or None if empty."""
-    rows = np.flatnonzero(mask.any(axis=1))
-    if len(rows) == 0:
-        return None
-    cols = np.flatnonzero(mask.any(axis=0))
-    return slice(int(rows[0]), int(rows[-1]) + 1), slice(int(cols[0]), int(cols[-1]) + 1)
-
-
-def _search_box(box, joints, intrinsics: Intrinsics, shape) -> tuple[slice, slice] | None:
-    """The last person's box joined with the pixels of joints (18, 3) m (this frame's
-    tracker skeleton, else the previous fit's), widened by BOX_MARGIN at the nearest
-    joint's depth less 0.3 m (a hand reaching toward the camera); None (the whole image)
-    without a last box or joints."""
-    if box is None or joints is None:
+def _search_box(body: np.ndarray, joints, intrinsics: Intrinsics) -> tuple[slice, slice] | None:
+    """The box of a silhouette (H, W) bool joined with the pixels of joints (18, 3) m
+    (this frame's tracker skeleton, else the previous fit's), widened by BOX_MARGIN at
+    the nearest joint's depth less 0.3 m (a hand reaching toward the camera); None (the
+    whole image) without joints in front of the camera or an empty silhouette."""
+    if joints is None or not body.any():
         return None
     j = np.asarray(joints, dtype=np.float64)
     j = j[np.isfinite(j).all(axis=1) & (j[:, 2] > intrinsics.depth_min)]
     if len(j) == 0:
         return None
-    h, w = shape
+    h, w = body.shape
+    rows, cols = np.flatnonzero(body.any(axis=1)), np.flatnonzero(body.any(axis=0))
     uv = intrinsics.project(j)
-    v0, v1 = min(box[0].start, int(uv[:, 1].min())), max(box[0].stop, int(uv[:, 1].max()) + 1)
-    u0, u1 = min(box[1].start, int(uv[:, 0].min())), max(box[1].stop, int(uv[:, 0].max()) + 1)
+    v0, v1 = min(rows[0], int(uv[:, 1].min())), max(rows[-1] + 1, int(uv[:, 1].max()) + 1)
+    u0, u1 = min(cols[0], int(uv[:, 0].min())), max(cols[-1] + 1, int(uv[:, 0].max()) + 1)
     z_near = max(float(j[:, 2].min()) - 0.3, intrinsics.depth_min)
     pad = int(np.ceil(BOX_MARGIN * max(intrinsics.fx, intrinsics.fy) / z_near))
     return (slice(max(v0 - pad, 0), min(v1 + pad, h)), slice(max(u0 - pad, 0), min(u1 + pad, w)))

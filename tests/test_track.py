@@ -23,7 +23,8 @@ FRAMES = 6
 
 @pytest.fixture(scope="session")
 def video(tmp_path_factory):
-    """(capture, truth, per-frame Tracked) of the 6-frame wave, fitted in order."""
+    """(capture, truth, background, per-frame Tracked, FitModel) of the 6-frame wave,
+    fitted in order."""
     root = tmp_path_factory.mktemp("track")
     cap_dir, truth_dir = synth.write_synthetic_capture(root / "cap", seed=7, body=LIBRARY_BODY,
                                                        turntable_frames=1, pose_frames=FRAMES,
@@ -33,14 +34,14 @@ def video(tmp_path_factory):
               sp.csr_matrix(np.asarray(truth.weights, dtype=np.float64)))
     settings = FitSettings()
     model, background = FitModel(rig, settings), pose_background(capture)
-    tracked, previous, box = [], None, None
+    tracked, previous = [], None
     for frame in capture.poses:
         joints, _ = _frame_tracker(capture, frame)
         t = track.fit_depth_frame(model, capture.depth(frame), capture.intrinsics, background,
-                                  joints, previous, settings, box=box)
+                                  joints, previous, settings)
         tracked.append(t)
-        previous, box = t.fit, t.box
-    return capture, truth, background, tracked
+        previous = t.fit
+    return capture, truth, background, tracked, model
 
 
 def _mpjpe(a, b):
@@ -48,7 +49,7 @@ def _mpjpe(a, b):
 
 
 def test_energy_never_increases_and_warm_frames_are_short(video):
-    capture, truth, _, tracked = video
+    capture, truth, _, tracked, _ = video
     for t in tracked:
         e = np.array(t.fit.energies)
         assert np.all(np.diff(e) <= 0), f"E increased: {e}"
@@ -59,7 +60,8 @@ def test_energy_never_increases_and_warm_frames_are_short(video):
 
 
 def test_accuracy_on_the_video(video):
-    capture, truth, _, tracked = video
+    capture, truth, _, tracked, _ = video
+    assert all(t.box is not None for t in tracked[1:])   # cleaned in the box, never again
     err = np.array([_mpjpe(t.fit.joints, truth.pose_joints[f.index])
                     for t, f in zip(tracked, capture.poses)])
     start = np.array([_mpjpe(t.fit.init_joints, truth.pose_joints[f.index])
@@ -71,11 +73,12 @@ def test_accuracy_on_the_video(video):
 
 
 def test_cleaning_in_the_box_finds_what_the_whole_image_does(video):
-    capture, _, background, tracked = video
+    capture, _, background, tracked, model = video
     frame = capture.poses[3]
     depth = capture.depth(frame)
     joints, _ = _frame_tracker(capture, frame)
-    roi = track._search_box(tracked[2].box, joints, capture.intrinsics, depth.shape)
+    body = track._silhouette(model, tracked[2].fit.pose, capture.intrinsics, depth.shape)
+    roi = track._search_box(body, joints, capture.intrinsics)
     assert roi is not None and (roi[0].stop - roi[0].start) * (roi[1].stop - roi[1].start) \
         < 0.7 * depth.size                      # the box is smaller than the image
     kw = dict(prior=np.nanmean(joints, axis=0), skeleton=joints, surface=False)
