@@ -30,7 +30,7 @@ from . import skeleton as sk
 from .capture import Intrinsics
 from .fitmodel import (Energy, FitModel, FitSettings, FrameFit,  # noqa: F401 (re-exported)
                        pose_energy, voxel_sample)
-from .ik import pose_from_joints  # noqa: F401 (re-exported)
+from .ik import START_TOLERANCE, pose_from_joints  # noqa: F401 (re-exported)
 from .procrustes import fit_free_transforms
 from .rig import Rig
 
@@ -39,7 +39,7 @@ def fit_frame(rig: Rig | FitModel, data_points: np.ndarray, init_pose: sk.Pose,
               intrinsics: Intrinsics, settings: FitSettings = FitSettings(),
               cancel: Callable[[], bool] | None = None, depth: np.ndarray | None = None,
               sigma_start: float | None = None, data_tree: cKDTree | None = None,
-              start_energy: Energy | None = None) -> FrameFit:
+              start_energy: Energy | None = None, unexplained_before: int = 0) -> FrameFit:
     """Fit the rig to one view's body points (N, 3) m, camera space, from ``init_pose``.
 
     depth: the frame's raw depth (H, W) m, for the free-space term (model points where
@@ -48,6 +48,10 @@ def fit_frame(rig: Rig | FitModel, data_points: np.ndarray, init_pose: sk.Pose,
     data_tree, start_energy: a cKDTree of the data sample fit_frame takes (voxel_sample
     of data_points at data_spacing) and the E(b) of init_pose with this depth, when the
     caller has them (core.track): saves building and evaluating them again.
+    unexplained_before: ``FrameFit.unexplained`` of the previous frame when it is the
+    start: limbs are restarted only toward clusters of unexplained data larger than
+    that by ``limb_unexplained`` (new data the start does not explain; what the
+    previous fit left unexplained, its restarts could not explain either).
 
     Returns the fit; when it ends no better than its start, the start is kept and a
     note says so.
@@ -71,9 +75,11 @@ def fit_frame(rig: Rig | FitModel, data_points: np.ndarray, init_pose: sk.Pose,
     state, iterations, converged = _iterate(model, state, init_pose, data, data_tree, evaluate,
                                             settings, sigma_start or settings.sigma_start,
                                             settings.max_iterations, trace, cancel)
+    unexplained = 0
     if settings.limb_restarts and not (cancel is not None and cancel()):
-        state, limb_notes = _restart_limbs(model, state, init_pose, data, data_tree, evaluate,
-                                           settings, trace)
+        state, limb_notes, unexplained = _restart_limbs(model, state, init_pose, data, data_tree,
+                                                        evaluate, settings, trace,
+                                                        unexplained_before)
         notes += limb_notes
     if cancel is not None and cancel():
         notes.append("cancelled")
@@ -83,7 +89,7 @@ def fit_frame(rig: Rig | FitModel, data_points: np.ndarray, init_pose: sk.Pose,
     return FrameFit(pose=state.pose, joints=joints, init_pose=init_pose, init_joints=init_joints,
                     energies=tuple(trace.total), iterations=iterations, converged=converged,
                     seconds=time.perf_counter() - t0, notes=tuple(notes),
-                    data_energies=tuple(trace.data))
+                    data_energies=tuple(trace.data), unexplained=unexplained)
 
 
 @dataclass(frozen=True)
@@ -169,15 +175,18 @@ LIMB_CHAINS = (
 
 
 def _restart_limbs(model, state: _State, init_pose, data, data_tree, evaluate,
-                   settings: FitSettings, trace: _Trace) -> tuple[_State, list[str]]:
-    """Refit limbs toward data the fit left unexplained; keep what lowers E.
+                   settings: FitSettings, trace: _Trace, unexplained_before: int = 0
+                   ) -> tuple[_State, list[str], int]:
+    """Refit limbs toward data the fit left unexplained; keep what lowers E. Returns the
+    state, notes, and the size of the largest unexplained cluster (0 if a restart was
+    kept).
 
     Data points farther than RESTART_FAR from the visible model are grouped into
     connected clusters (RESTART_FAR links); for each of the largest clusters (at least
-    ``limb_unexplained`` points), every limb that can reach it is restarted with its
-    end joint (wrist, ankle) moved by position fit to the cluster's far end; those
-    starting within ``RESTART_START_RATIO`` of the current RMSE are fitted briefly, and
-    kept only if E drops. E never increases.
+    ``limb_unexplained`` + ``unexplained_before`` points), every limb that can reach it
+    is restarted with its end joint (wrist, ankle) moved by position fit to the
+    cluster's far end; those starting within ``RESTART_START_RATIO`` of the current RMSE
+    are fitted briefly, and kept only if E drops. E never increases.
     """
     from scipy.sparse import coo_matrix
     from scipy.sparse.csgraph import connected_components
@@ -185,14 +194,16 @@ def _restart_limbs(model, state: _State, init_pose, data, data_tree, evaluate,
     rest_joints = model.rig.rest_joints
     notes = []
     far = data[state.e.data_distance > RESTART_FAR]        # distances E(b) found (inf: > 0.1 m)
-    if len(far) < settings.limb_unexplained:
-        return state, notes
+    least = settings.limb_unexplained + unexplained_before
+    if len(far) < least:
+        return state, notes, len(far)
     pairs = cKDTree(far).query_pairs(RESTART_FAR, output_type="ndarray")
     graph = coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(len(far),) * 2)
     count, labels = connected_components(graph, directed=False)
     sizes = np.bincount(labels, minlength=count)
+    largest = int(sizes.max())
     for cluster in np.argsort(-sizes)[:settings.max_limb_restarts]:
-        if sizes[cluster] < settings.limb_unexplained:
+        if sizes[cluster] < least:
             break
         points = far[labels == cluster]
         joints, _ = sk.forward_kinematics(rest_joints, state.pose)
@@ -209,7 +220,7 @@ def _restart_limbs(model, state: _State, init_pose, data, data_tree, evaluate,
             target[ids[1:]] = np.nan
             reachable = dist <= reach
             target[ids[2]] = points[reachable][np.argmax(dist[reachable])]
-            start = pose_from_joints(rest_joints, target, iterations=30)
+            start = pose_from_joints(rest_joints, target, iterations=30, tolerance=START_TOLERANCE)
             starts.append((name, _State(start, evaluate(start))))
         # only starts within RESTART_START_RATIO of the current RMSE are fitted further
         # (a few brief iterations cannot bring a worse one below the current fit)
@@ -226,7 +237,8 @@ def _restart_limbs(model, state: _State, init_pose, data, data_tree, evaluate,
                          f"(E {1000 * np.sqrt(state.energy):.1f} -> {1000 * np.sqrt(best.energy):.1f} mm)")
             state = best
             trace.add(state)
-    return state, notes
+            largest = 0
+    return state, notes, largest
 
 
 def _gauss_newton_step(model: FitModel, state: _State, init_pose: sk.Pose, data, data_tree,

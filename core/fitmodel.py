@@ -105,6 +105,9 @@ class FrameFit:
     notes: tuple[str, ...] = ()
     free_transforms: tuple[np.ndarray, np.ndarray] | None = None   # paper solver: R (18,3,3), T (18,3)
     data_energies: tuple[float, ...] | None = None
+    # data points in the largest cluster the fit left unexplained (limb restarts), 0 if
+    # not looked at or a restart was kept
+    unexplained: int = 0
 
     @property
     def rmse_init(self) -> float:

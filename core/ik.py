@@ -10,6 +10,13 @@ import numpy as np
 from . import articulated as art
 from . import skeleton as sk
 
+#: Tolerance of an inverse kinematics that makes a start for the fit (the tracker's
+#: skeleton, a limb restart): stop when a step lowers the cost (about 18 joints x
+#: (30 mm)^2 against a tracker's skeleton, whose bones are not the rig's) by less than
+#: this fraction, 0.3 mm of joint motion, far below what the fit then moves (1e-6 takes
+#: 1.5-3x the iterations for micrometres).
+START_TOLERANCE = 1e-4
+
 #: Torso joints that place the root (Kabsch) before the chains are fitted.
 TORSO = ("ShoulderCenter", "Spine", "HipCenter", "ShoulderLeft", "ShoulderRight", "HipLeft",
          "HipRight", "Head")

@@ -61,18 +61,13 @@ def choose_start(model, points: np.ndarray, intrinsics: Intrinsics,
     return best
 
 
-#: The tracker start's inverse kinematics stops when a step lowers its cost (about 18
-#: joints x (30 mm)^2 against a tracker's skeleton: its bones are not the rig's) by less
-#: than this fraction: 0.3 mm of joint motion, far below what the fit then moves (the
-#: default 1e-6 takes 1.5-3x the iterations for micrometres).
-TRACKER_IK_TOLERANCE = 1e-4
-
-
 def _tracker_start(rest, tracker_joints, energy, pose_from_joints) -> Start:
     """The tracker's skeleton fitted by position (its gross limb errors are caught
     after the fit, by the limb restarts of fit.fit_frame)."""
+    from .ik import START_TOLERANCE
+
     pose = pose_from_joints(rest, np.array(tracker_joints, dtype=np.float64),
-                            tolerance=TRACKER_IK_TOLERANCE)
+                            tolerance=START_TOLERANCE)
     e = energy(pose)
     return Start(pose, "tracker skeleton", e.total, evaluation=e)
 

@@ -112,13 +112,14 @@ def fit_depth_frame(model: FitModel, depth: np.ndarray, intrinsics: Intrinsics, 
     start = choose_start(model, data, intrinsics, tracker_joints,
                          previous.pose if previous is not None else None, settings,
                          depth=depth, data_tree=data_tree)
-    sigma, fit_settings = start.sigma_start, settings
+    sigma, fit_settings, unexplained = start.sigma_start, settings, 0
     if previous is not None and start.source == "previous frame":
-        sigma = settings.warm_sigma_start
+        sigma, unexplained = settings.warm_sigma_start, previous.unexplained
         fit_settings = replace(settings, max_iterations=min(settings.max_iterations,
                                                             settings.warm_max_iterations))
     result = fit_frame(model, data, start.pose, intrinsics, fit_settings, depth=depth,
-                       sigma_start=sigma, data_tree=data_tree, start_energy=start.evaluation)
+                       sigma_start=sigma, data_tree=data_tree, start_energy=start.evaluation,
+                       unexplained_before=unexplained)
     if not (np.isfinite(result.joints).all() and np.isfinite(result.energies).all()):
         raise DepthPoseError(f"{name + ': ' if name else ''}the fit diverged (non-finite joints "
                              "or energy); the frame is left out")
