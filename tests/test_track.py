@@ -53,7 +53,7 @@ def test_energy_never_increases_and_warm_frames_are_short(video):
     for t in tracked:
         e = np.array(t.fit.energies)
         assert np.all(np.diff(e) <= 0), f"E increased: {e}"
-        assert t.fit.rmse <= 0.015              # measured 6-9 mm: the body's own model
+        assert t.fit.rmse <= 0.008              # measured 3.8-4.7 mm: the body's own model
     warm = [t for t in tracked[1:] if t.start.source == "previous frame"]
     assert len(warm) >= FRAMES - 2              # measured: every frame after the first
     assert all(t.fit.iterations <= FitSettings().warm_max_iterations for t in warm)
@@ -66,8 +66,8 @@ def test_accuracy_on_the_video(video):
                     for t, f in zip(tracked, capture.poses)])
     start = np.array([_mpjpe(t.fit.init_joints, truth.pose_joints[f.index])
                       for t, f in zip(tracked, capture.poses)])
-    # measured (12 frames, true model): 4.4 mm from the tracker's 33 mm in frame 0, then
-    # 2.7-3.6 mm from starts of 3-5 mm; bars: 8 mm any frame, 6 mm the mean
+    # measured: 4.4 mm from the tracker's 33 mm in frame 0, then 2.9-3.6 mm from warm
+    # starts of 4.6-5.0 mm; bars: 8 mm any frame, 6 mm the mean
     assert err.max() < 8.0 and err.mean() < 6.0, err
     assert np.all(err <= start + 0.5), (err, start)     # a warm start is not made worse
 
