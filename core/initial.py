@@ -26,13 +26,20 @@ class Start:
     energy: float
     notes: tuple[str, ...] = ()
     sigma_start: float | None = None
+    evaluation: object = None           # its fitmodel.Energy, to start the fit with
 
 
 def choose_start(model, points: np.ndarray, intrinsics: Intrinsics,
                  tracker_joints: np.ndarray | None, previous: sk.Pose | None,
-                 settings) -> Start:
-    """The best start for one frame. points (N, 3) m: the frame's body points."""
-    from .fit import _energy, pose_from_joints, voxel_sample
+                 settings, depth: np.ndarray | None = None, data_tree=None) -> Start:
+    """The best start for one frame. points (N, 3) m: the frame's body points.
+
+    depth: the frame's raw depth (H, W) m: the candidates' E(b) then has the fit's
+    free-space term (and ``evaluation`` can start the fit). data_tree: a cKDTree of the
+    points' data sample (as sampled here; core.track passes both).
+    """
+    from .fitmodel import pose_energy, voxel_sample
+    from .ik import pose_from_joints
 
     if len(points) < 50:
         raise DepthPoseError(f"only {len(points)} body points in view: too few to fit")
@@ -40,13 +47,14 @@ def choose_start(model, points: np.ndarray, intrinsics: Intrinsics,
     rest = model.rig.rest_joints
 
     def energy(pose):
-        return _energy(model, sk.skinning_transforms(rest, pose), data, intrinsics, settings)[0]
+        return pose_energy(model, pose, data, intrinsics, settings, data_tree, depth)
 
     candidates: list[Start] = []
     if tracker_joints is not None and np.isfinite(tracker_joints).all(axis=1).sum() >= 5:
         candidates.append(_tracker_start(rest, tracker_joints, energy, pose_from_joints))
     if previous is not None:
-        candidates.append(Start(previous, "previous frame", energy(previous)))
+        e = energy(previous)
+        candidates.append(Start(previous, "previous frame", e.total, evaluation=e))
     if not candidates:
         candidates.append(_automatic_start(rest, model.rest_points, data, energy))
     best = min(candidates, key=lambda c: c.energy)
@@ -56,8 +64,12 @@ def choose_start(model, points: np.ndarray, intrinsics: Intrinsics,
 def _tracker_start(rest, tracker_joints, energy, pose_from_joints) -> Start:
     """The tracker's skeleton fitted by position (its gross limb errors are caught
     after the fit, by the limb restarts of fit.fit_frame)."""
-    pose = pose_from_joints(rest, np.array(tracker_joints, dtype=np.float64))
-    return Start(pose, "tracker skeleton", energy(pose))
+    from .ik import START_TOLERANCE
+
+    pose = pose_from_joints(rest, np.array(tracker_joints, dtype=np.float64),
+                            tolerance=START_TOLERANCE)
+    e = energy(pose)
+    return Start(pose, "tracker skeleton", e.total, evaluation=e)
 
 
 def _automatic_start(rest, rest_points, data, energy) -> Start:
@@ -79,6 +91,7 @@ def _automatic_start(rest, rest_points, data, energy) -> Start:
         translation = target - rest_centre + (rot[sk.ROOT] @ (root - rest_centre) - (root - rest_centre))
         pose = sk.Pose(rot, translation)
         e = energy(pose)
-        if best is None or e < best.energy:
-            best = Start(pose, f"automatic (facing {yaw} deg)", e, sigma_start=0.06)
+        if best is None or e.total < best.energy:
+            best = Start(pose, f"automatic (facing {yaw} deg)", e.total, sigma_start=0.06,
+                         evaluation=e)
     return best

@@ -28,8 +28,7 @@ import numpy as np
 from . import skeleton as sk
 from .capture import Capture, FrameFiles, open_capture
 from .errors import Cancelled, DepthPoseError
-from .fit import FitModel, FitSettings, FrameFit, fit_frame, voxel_sample
-from .initial import choose_start
+from .fit import FitModel, FitSettings, FrameFit, voxel_sample
 from .progress import Progress, step, sub_progress
 from .results import FitState, FrameResult, ResultsFolder
 
@@ -408,15 +407,14 @@ def fit_sequence(capture: Capture, rig, background, settings: PipelineSettings,
     data: _smooth_sequence) and the entries rewritten.
     Returns one FrameFit (or None) per frame.
     """
-    from .clean import CleanSettings, NoPersonError, clean_frame, is_plausible_person
     from .sequence import LostFrames, frames_per_second
+    from .track import fit_depth_frame
 
     model = FitModel(rig, settings.fit)
     fits: list[FrameFit | None] = []
     frame_data: dict[int, np.ndarray] = {}     # data samples (K, 3), for re-scoring smoothed poses
     records: dict[int, FrameResult] = {}
     previous = None
-    prior_centre = None
     n = len(capture.poses)
     started = time.perf_counter()
     lost = LostFrames()
@@ -439,41 +437,23 @@ def fit_sequence(capture: Capture, rig, background, settings: PipelineSettings,
         try:
             depth = capture.depth(frame)
             tracker_joints, tracker_note = _frame_tracker(capture, frame)
-            # where the person is and how their body runs: the tracker's skeleton, or else
-            # the previous fit's, keeps a body the depth splits (a squat) in one piece
-            hint = tracker_joints if tracker_joints is not None and np.isfinite(tracker_joints).any() \
-                else (previous.joints if previous is not None else None)
-            if hint is not None:
-                prior_centre = np.nanmean(hint, axis=0)
-            cleaned = clean_frame(depth, capture.intrinsics, background, CleanSettings(),
-                                  prior=prior_centre, skeleton=hint, surface=False)
-            # never fit a wall: the data points themselves must be person-like
-            person, why = is_plausible_person(cleaned.points, background.floor_plane,
-                                              background.noise, cleaned.touches_border)
-            if not person:
-                raise NoPersonError(f"{depth_rel}: {why}")
-            start = choose_start(model, cleaned.points, capture.intrinsics, tracker_joints,
-                                 previous.pose if previous is not None else None, settings.fit)
-            result = fit_frame(model, cleaned.points, start.pose, capture.intrinsics, settings.fit,
-                               depth=depth, sigma_start=start.sigma_start)
+            tracked = fit_depth_frame(model, depth, capture.intrinsics, background, tracker_joints,
+                                      previous, settings.fit, name=depth_rel)
+            cleaned, start, result = tracked.cleaned, tracked.start, tracked.fit
             recovered = None
             if start.source == "previous frame" and tracker_joints is not None \
                     and lost.is_lost(result.rmse):
                 # a lost frame (a limb off, RMSE jumping): refit from the tracker skeleton
-                retry = choose_start(model, cleaned.points, capture.intrinsics, tracker_joints,
-                                     None, settings.fit)
-                second = fit_frame(model, cleaned.points, retry.pose, capture.intrinsics,
-                                   settings.fit, depth=depth, sigma_start=retry.sigma_start)
-                better = np.isfinite(second.joints).all() and second.rmse < result.rmse
+                retry = fit_depth_frame(model, depth, capture.intrinsics, background,
+                                        tracker_joints, None, settings.fit, name=depth_rel)
+                second = retry.fit
+                better = second.rmse < result.rmse
                 recovered = f"lost frame (RMSE {1000 * result.rmse:.1f} mm against " \
                     f"{1000 * lost.reference():.1f} mm before it): refitted from the " \
-                    f"{retry.source}, " + (f"RMSE {1000 * second.rmse:.1f} mm kept" if better
-                                           else "the first fit was better and is kept")
+                    f"{retry.start.source}, " + (f"RMSE {1000 * second.rmse:.1f} mm kept"
+                                                 if better else "the first fit was better and is kept")
                 if better:
-                    result, start = second, retry
-            if not (np.isfinite(result.joints).all() and np.isfinite(result.energies).all()):
-                raise DepthPoseError(f"{depth_rel}: the fit diverged (non-finite joints or "
-                                     "energy); the frame is left out")
+                    cleaned, start, result = retry.cleaned, retry.start, second
             lost.accept(result.rmse)
         except DepthPoseError as exc:
             fits.append(None)
@@ -489,12 +469,11 @@ def fit_sequence(capture: Capture, rig, background, settings: PipelineSettings,
             notes.append(tracker_note)
         if recovered:
             notes.append(recovered)
-        if result.rmse >= result.rmse_init:
+        if result.energies[-1] >= result.energies[0]:    # E(b), the objective it guards
             notes.append("the fit did not improve on its start: the start is kept")
         seconds = time.perf_counter() - t0
         fits.append(result)
         previous = result
-        prior_centre = cleaned.centroid
         if settings.smooth > 0:
             # what re-scoring needs: the fit's data sample (the depth is read again from
             # disk then), so a long sequence does not hold every frame's image and points
@@ -537,7 +516,7 @@ def _smooth_sequence(model, capture, fits, frame_data, records, settings, result
     (SMOOTH_RMSE_SLACK); re-score and rewrite the frames."""
     from dataclasses import replace as dc_replace
 
-    from .fit import _energy
+    from .fitmodel import pose_energy
     from .temporal import clean_motion
 
     rest = model.rig.rest_joints
@@ -558,8 +537,9 @@ def _smooth_sequence(model, capture, fits, frame_data, records, settings, result
             depth = capture.depth(capture.poses[k])
 
             def rmse_of(p):
-                return float(np.sqrt(_energy(model, sk.skinning_transforms(rest, p), data,
-                                             capture.intrinsics, settings.fit, None, depth)[0]))
+                # rmse_m: the data term (fitmodel), as the fit reports it
+                return float(np.sqrt(pose_energy(model, p, data, capture.intrinsics,
+                                                 settings.fit, None, depth).data))
 
             own = rmse_of(fits[k].pose)
             chosen, rmse, note = pose, rmse_of(pose), f"motion cleaned ({settings.smooth:g} Hz)"

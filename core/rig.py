@@ -8,11 +8,9 @@ import scipy.sparse as sp
 
 from . import skeleton as sk
 from . import skinning
-from .geometry import vertex_normals
 
 
-__all__ = ["Rig", "WEIGHT_KINDS", "build_rig", "compute_weights",
-           "vertex_normals"]   # vertex_normals: core.geometry's, fit.py imports it from here
+__all__ = ["Rig", "WEIGHT_KINDS", "build_rig", "compute_weights"]
 
 
 @dataclass(frozen=True)

@@ -181,17 +181,17 @@ def test_fit_and_batch_take_feet():
     assert settings.feet and settings.smooth == 5.0
 
 
-def _corrupting_start(pipeline, monkeypatch, frame, up):
-    """Make pipeline.choose_start hand fit_sequence a wrong 'previous frame' start on
+def _corrupting_start(track, monkeypatch, frame, up):
+    """Make track.choose_start hand fit_sequence a wrong 'previous frame' start on
     the ``frame``-th call with a previous pose: the body turned 180 deg about the
     vertical ``up`` (a start the fit cannot turn back from: it ends facing away)."""
     from depth_pose.core.initial import Start
 
-    real = pipeline.choose_start
+    real = track.choose_start
     calls = {"n": 0}
 
-    def choose(model, points, intrinsics, tracker, previous, settings):
-        start = real(model, points, intrinsics, tracker, previous, settings)
+    def choose(model, points, intrinsics, tracker, previous, settings, **kw):
+        start = real(model, points, intrinsics, tracker, previous, settings, **kw)
         if previous is None:
             return start
         calls["n"] += 1
@@ -201,19 +201,19 @@ def _corrupting_start(pipeline, monkeypatch, frame, up):
         rot[sk.ROOT] = Rotation.from_rotvec(np.pi * up).as_matrix() @ rot[sk.ROOT]
         return Start(sk.Pose(rot, previous.root_translation), "previous frame", start.energy)
 
-    monkeypatch.setattr(pipeline, "choose_start", choose)
+    monkeypatch.setattr(track, "choose_start", choose)
 
 
 @pytest.mark.parametrize("recover", [True, False])
 def test_a_lost_frame_recovers_from_the_tracker(march, monkeypatch, recover):
-    from depth_pose.core import pipeline, sequence
+    from depth_pose.core import pipeline, sequence, track
     from depth_pose.core.capture import open_capture
     from depth_pose.core.fit import FitSettings
 
     capture_dir, truth, rig = march
     capture = open_capture(capture_dir)
     capture = dataclasses.replace(capture, poses=capture.poses[:8])
-    _corrupting_start(pipeline, monkeypatch, 5, np.asarray(truth.info["up"], float))
+    _corrupting_start(track, monkeypatch, 5, np.asarray(truth.info["up"], float))
     if not recover:
         monkeypatch.setattr(sequence, "LOST_RMSE_RATIO", np.inf)
 

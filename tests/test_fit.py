@@ -14,7 +14,8 @@ from depth_pose.core import skeleton as sk
 from depth_pose.core.synth import body as sb
 from depth_pose.core.capture import KINECT_V2
 from depth_pose.core.errors import DepthPoseError
-from depth_pose.core.rig import Rig, vertex_normals
+from depth_pose.core.geometry import vertex_normals
+from depth_pose.core.rig import Rig
 
 
 @pytest.fixture(scope="session")

@@ -12,12 +12,6 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 
-#: Circles inside core that another branch of issue 11 removes (the fit engineer's split
-#: of core/fit.py into the model/energy and IK modules: procrustes then no longer imports
-#: fit). Empty this once that branch is merged; any other circle fails the test.
-PENDING_CORE_CIRCLES = {("core.fit", "core.procrustes")}
-
-
 @pytest.fixture(scope="module")
 def checker():
     spec = importlib.util.spec_from_file_location("check_imports",
@@ -36,8 +30,11 @@ def findings(checker):
 
 
 def test_no_circle_inside_core(findings):
-    circles = set(findings.circles_within("core"))
-    assert circles <= PENDING_CORE_CIRCLES, sorted(circles - PENDING_CORE_CIRCLES)
+    assert not findings.circles_within("core"), sorted(findings.circles_within("core"))
+
+
+def test_no_circle_anywhere(findings):
+    assert not findings.circles, findings.circles
 
 
 def test_nothing_imports_upward(findings):
