@@ -335,6 +335,19 @@ def _add_synth_parser(sub) -> None:
                             "looking slightly up)")
     synth.add_argument("--no-sway", action="store_true",
                        help="turn the subject rigidly (no arm and head sway)")
+    synth.add_argument("--sway-arms", type=float, metavar="DEG",
+                       help="peak sway of each shoulder and elbow over the turn, degrees "
+                            "(issue 15's real sway: 4); any --sway-* replaces the default "
+                            "mild sway (about 1 degree at the arms and head), unset ones are 0")
+    synth.add_argument("--sway-head", type=float, metavar="DEG",
+                       help="peak sway of the head over the turn, degrees (real: 5)")
+    synth.add_argument("--sway-torso", type=float, metavar="DEG",
+                       help="peak turn of the chest against the pelvis, degrees (real: 2)")
+    synth.add_argument("--sway-shift", type=float, metavar="M",
+                       help="peak sideways weight shift of the pelvis, feet planted, m (real: 0.01)")
+    synth.add_argument("--real-sway", action="store_true",
+                       help="shorthand for --sway-arms 4 --sway-head 5 --sway-torso 2 "
+                            "--sway-shift 0.01 (what people do on a turntable)")
     synth.add_argument("--no-noise", action="store_true", help="write noise-free depth")
     synth.add_argument("--motion", choices=MOTIONS, metavar="NAME",
                        help="pose frames as a depth video of this motion at 30 fps, one of "
@@ -347,6 +360,7 @@ def _add_synth_parser(sub) -> None:
 
 def _cmd_synth(args) -> int:
     from .core import synth
+    from .core.synth.poses import ISSUE_15_SWAY, Sway
 
     cam_h, cam_t = args.camera_height, args.camera_tilt
     if args.low_camera:
@@ -355,6 +369,16 @@ def _cmd_synth(args) -> int:
     kwargs = {} if args.no_noise is False else {"noise": None}
     if args.motion is not None:
         kwargs["motion"] = args.motion
+    amounts = {"arms_deg": args.sway_arms, "head_deg": args.sway_head,
+               "torso_deg": args.sway_torso, "shift_m": args.sway_shift}
+    if args.real_sway:
+        amounts = {k: (getattr(ISSUE_15_SWAY, k) if v is None else v) for k, v in amounts.items()}
+    if any(v is not None for v in amounts.values()):
+        if args.no_sway:
+            raise SystemExit(f"{PROG} synth: --no-sway contradicts --sway-* / --real-sway")
+        if any(v is not None and v < 0 for v in amounts.values()):
+            raise SystemExit(f"{PROG} synth: --sway-* amplitudes must be >= 0")
+        kwargs["sway"] = Sway(**{k: float(v or 0.0) for k, v in amounts.items()})
     capture, truth = synth.write_synthetic_capture(
         args.out, seed=args.seed, turntable_frames=args.turntable_frames,
         pose_frames=args.motion_frames if args.motion is not None else args.pose_frames, height=args.height, build=args.build, sex=args.sex,

@@ -67,7 +67,7 @@ from ..errors import DepthPoseError
 from ..results import read_mesh_ply, write_mesh_ply
 from .body import BODY_TO_CAMERA, Body, BodyParams, linear_blend_skin, make_body
 from .library import LibraryBody, load_library_body, segment_rotations
-from .poses import POSE_NAMES, build_pose, sway_rotations, to_camera_axes
+from .poses import POSE_NAMES, Sway, build_pose, sway_rotations, to_camera_axes, turntable_sway
 from .rooms import ROOMS, build_room, make_stage
 from .scene import LABELS, SENSORS, Camera, Renderer, box_distance, box_prop, chair_prop, \
     room_props
@@ -447,7 +447,8 @@ def write_synthetic_capture(out, seed: int = 0, turntable_frames: int = 60, pose
                             sensor: str = "kinect_v2", camera_height: float | None = None,
                             camera_tilt: float | None = None,
                             camera_roll: float | None = None,
-                            motion: str | None = None) -> tuple[Path, Path]:
+                            motion: str | None = None,
+                            sway: Sway | None = None) -> tuple[Path, Path]:
     """Write capture ``out`` (CAPTURE_FORMAT.md) and its truth ``out.truth`` beside it.
 
     Subject parameters left None are drawn from the seed. ``body``: a library body
@@ -461,7 +462,10 @@ def write_synthetic_capture(out, seed: int = 0, turntable_frames: int = 60, pose
     depth. camera_height (m), camera_tilt (deg, pitch down; negative looks up),
     camera_roll (deg) replace the drawn camera. ``motion``: a synth_motion.MOTIONS name:
     the pose frames are that motion at 30 fps (a depth video; one place and yaw for
-    all frames, generated bodies only). Returns (capture folder, truth folder).
+    all frames, generated bodies only). ``sway``: a poses.Sway (peak degrees of the
+    arms, head and torso, peak weight shift in m) replacing ``sway_deg``'s mild arm and
+    head sway (e.g. poses.ISSUE_15_SWAY: the sway people have on a turntable).
+    Returns (capture folder, truth folder).
     """
     out = Path(out)
     truth_dir = out.with_name(out.name + ".truth")
@@ -537,8 +541,14 @@ def write_synthetic_capture(out, seed: int = 0, turntable_frames: int = 60, pose
         tracker_log.append({"sequence": seq, "frame": k, "convention": convention, **info})
 
     # turntable
-    sway = to_camera_axes(sway_rotations(sbody.joints, turntable_frames, _rng(seed, "turntable"),
-                                         sway_deg), A0)
+    if sway is None:
+        sway_rot = to_camera_axes(sway_rotations(sbody.joints, turntable_frames,
+                                                 _rng(seed, "turntable"), sway_deg), A0)
+        sway_shift = np.zeros((turntable_frames, 3))
+    else:
+        local, shift = turntable_sway(sbody.joints, turntable_frames, _rng(seed, "turntable"),
+                                      sway)
+        sway_rot, sway_shift = to_camera_axes(local, A0), shift @ A0.T
     root = J["ShoulderCenter"]
     axis_point = rest.offset.copy()                       # on the floor under the body centre
     tt = []
@@ -546,9 +556,9 @@ def write_synthetic_capture(out, seed: int = 0, turntable_frames: int = 60, pose
         angle = 360.0 * k / turntable_frames
         G = _turn(camera, angle)
         g = axis_point - G @ axis_point
-        rot = sway[k].copy()
+        rot = sway_rot[k].copy()
         rot[root] = G @ rot[root]
-        pose = sk.Pose(rot, G @ rest.joints[root] + g - rest.joints[root])
+        pose = sk.Pose(rot, G @ (rest.joints[root] + sway_shift[k]) + g - rest.joints[root])
         joints, world = sk.forward_kinematics(rest.joints, pose)
         render("turntable", k, rest.posed(pose))
         if k == 0:
@@ -680,7 +690,8 @@ def write_synthetic_capture(out, seed: int = 0, turntable_frames: int = 60, pose
         "body_to_camera": _r(A0, 9), "body_offset": _r(rest.offset, 7),
         "vertices": int(len(rest.vertices)), "faces": int(len(rest.faces)),
         "turntable": {"frames": turntable_frames, "axis_point": _r(axis_point, 7),
-                      "axis": _r(up, 9), "sway_deg": sway_deg, "per_frame": tt},
+                      "axis": _r(up, 9), "sway_deg": sway_deg, "per_frame": tt,
+                      **({} if sway is None else {"sway": sway.__dict__})},
         "poses": pose_entries,
         "objects": [{"name": p.name, "label": p.label, **p.info} for p in props],
         "labels": LABELS,

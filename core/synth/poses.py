@@ -7,6 +7,8 @@ axes as :class:`skeleton.Pose` expects.
 """
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 from scipy.spatial.transform import Rotation
 
@@ -207,6 +209,83 @@ def sway_rotations(rest_joints, n_frames, rng, deg=1.0):
               + amp[:, 1, None] * np.sin(2 * t + phase[:, 1, None]))
         out[:, J[name]] = Rotation.from_rotvec(np.radians(rv.T)).as_matrix()
     return out
+
+
+@dataclass(frozen=True)
+class Sway:
+    """How much a subject standing on a turntable moves over the turn: the peak
+    rotation (degrees) of each shoulder and elbow (``arms_deg``), of the head
+    (``head_deg``) and of the chest against the pelvis (``torso_deg``), and the peak
+    sideways shift (m) of the pelvis with the feet planted (``shift_m``). Each is a
+    smooth curve over the turn (one and two cycles per turn, random phases and axes)
+    scaled so that its largest value is the amplitude. The issue 15 sway (what people
+    standing on a turntable do): ``Sway(4.0, 5.0, 2.0, 0.01)``."""
+
+    arms_deg: float = 0.0
+    head_deg: float = 0.0
+    torso_deg: float = 0.0
+    shift_m: float = 0.0
+
+    @property
+    def rigid(self) -> bool:
+        return not any((self.arms_deg, self.head_deg, self.torso_deg, self.shift_m))
+
+
+#: The sway people really have on a turntable (issue 15).
+ISSUE_15_SWAY = Sway(arms_deg=4.0, head_deg=5.0, torso_deg=2.0, shift_m=0.01)
+_SWAY_ARMS = ("ShoulderLeft", "ElbowLeft", "ShoulderRight", "ElbowRight")
+
+
+def _smooth_curves(t, rng, dims):
+    """(N, dims) smooth periodic curves over the turn (t (N,) radians), one and two
+    cycles per turn with random phases and weights, each scaled to a peak norm of 1."""
+    phase = rng.uniform(0, 2 * np.pi, (dims, 2))
+    amp = rng.normal(0, 1, (dims, 2))
+    c = (amp[:, 0, None] * np.sin(t + phase[:, 0, None])
+         + amp[:, 1, None] * np.sin(2 * t + phase[:, 1, None])).T
+    peak = np.linalg.norm(c, axis=1).max() if len(c) else 0.0
+    return c / peak if peak > 0 else c
+
+
+def turntable_sway(rest_joints, n_frames, rng, sway: Sway):
+    """Local rotations (N, 18, 3, 3) and root offsets (N, 3) m, body axes, of a subject
+    swaying on a turntable as ``sway`` says, smooth over the turn.
+
+    The chest turns about the Spine joint against the pelvis (the root, ShoulderCenter,
+    by R and Spine by R^T; the offset keeps the Spine joint and everything below in
+    place); the weight shift moves the body sideways (body x) by up to ``shift_m`` and
+    tilts the legs at the hips so that the feet stay where they stand (the ankles
+    turn back, the soles stay flat). rest_joints (18, 3) m, body axes.
+    """
+    rest = np.asarray(rest_joints, dtype=np.float64)
+    t = np.arange(n_frames) / max(n_frames, 1) * 2 * np.pi
+    rot = np.tile(np.eye(3), (n_frames, sk.NUM_JOINTS, 1, 1))
+    offset = np.zeros((n_frames, 3))
+    for name in ("Head",) + _SWAY_ARMS:
+        deg = sway.head_deg if name == "Head" else sway.arms_deg
+        rv = _smooth_curves(t, rng, 3) * deg
+        if deg > 0:
+            rot[:, J[name]] = Rotation.from_rotvec(np.radians(rv)).as_matrix()
+    root, spine = J["ShoulderCenter"], J["Spine"]
+    rv = _smooth_curves(t, rng, 3) * sway.torso_deg
+    if sway.torso_deg > 0:
+        R = Rotation.from_rotvec(np.radians(rv)).as_matrix()
+        # the head and arms sway on top of the chest: their local rotations stay local
+        rot[:, root] = R
+        rot[:, spine] = np.transpose(R, (0, 2, 1))
+        lever = rest[spine] - rest[root]
+        offset += lever - np.einsum("nab,b->na", R, lever)
+    s = _smooth_curves(t, rng, 1)[:, 0] * sway.shift_m
+    if sway.shift_m > 0:
+        offset[:, 0] += s
+        for side in ("Left", "Right"):
+            hip, ankle = J["Hip" + side], J["Ankle" + side]
+            leg = rest[hip, 1] - rest[ankle, 1]                 # hip above ankle, m
+            ang = -np.arcsin(np.clip(s / leg, -1, 1))           # feet back under the shift
+            Rz = Rotation.from_rotvec(np.outer(ang, [0, 0, 1.0])).as_matrix()
+            rot[:, hip] = Rz
+            rot[:, ankle] = np.transpose(Rz, (0, 2, 1))
+    return rot, offset
 
 
 def to_camera_axes(local_body, body_to_camera):
