@@ -195,6 +195,13 @@ def _add_reconstruct_parser(sub) -> None:
                      help="TSDF voxel size in millimetres (default 5)")
     rec.add_argument("--sample-fraction", type=float, default=0.05, metavar="F",
                      help="share of points kept by the curvature-adaptive sampling (default 0.05)")
+    rec.add_argument("--rest-pose", choices=("measure", "auto", "on", "off"), default="measure",
+                     help="a subject who moves while turning: measure (default) how far each "
+                          "limb drifted over the turn (reconstruction.json drift_mm) and fuse "
+                          "rigidly; on: fuse the frames in the subject's rest pose (a rig "
+                          "fitted to every frame, experimental: no closer to the true body "
+                          "yet); auto: so when the head or an arm drifted over 12 mm; off: "
+                          "neither")
     rec.add_argument("--quiet", action="store_true", help="no progress lines")
     rec.set_defaults(run=_cmd_reconstruct)
 
@@ -220,6 +227,7 @@ def _cmd_reconstruct(args) -> int:
         clean=replace(CleanSettings(), sample_fraction=args.sample_fraction),
         max_frames=args.max_frames or None, target_vertices=args.vertices or None,
         voxel_size=args.voxel_mm / 1000.0)
+    settings = replace(settings, canonical=replace(settings.canonical, mode=args.rest_pose))
     capture = open_capture(args.capture, require_poses=False)
     body = reconstruct_body(capture, settings, progress=_progress_printer(args.quiet))
     from .core.pipeline import write_reconstruction_report

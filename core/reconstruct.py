@@ -34,6 +34,7 @@ from typing import Callable
 
 import numpy as np
 
+from .canonical import CanonicalResult, CanonicalSettings, TurntableView, fuse_in_rest_pose
 from .capture import Capture, Intrinsics
 from .clean import (Background, CleanFrame, CleanSettings, NoPersonError, clean_frame,
                     curvature_sample, fit_background, skeleton_up)
@@ -100,6 +101,7 @@ class ReconstructSettings:
     target_vertices: int | None = 10000
     background_frames: int = 5
     threads: int | None = 1
+    canonical: CanonicalSettings = CanonicalSettings()
 
 
 @dataclass(frozen=True)
@@ -111,6 +113,9 @@ class ReconstructionReport:
     loop-closure edge was accepted; loop_drift_deg: correction it brought;
     icp_rmse_mm: median inlier RMSE of the frame registrations; axis_tilt_deg: angle
     between the turn's axis and the floor normal (None without a floor); seconds: per stage.
+    drift_mm: how much the subject moved over the turn, limb -> mm (canonical.limb_drift;
+    None when not measured); rest_pose_fusion: the model was fused in the subject's rest
+    pose (canonical.fuse_in_rest_pose) rather than rigidly.
     """
 
     frames_total: int
@@ -129,6 +134,8 @@ class ReconstructionReport:
     faces: int
     seconds: dict
     warnings: tuple[str, ...] = ()
+    drift_mm: dict | None = None
+    rest_pose_fusion: bool = False
 
     def to_json(self) -> dict:
         return {
@@ -146,6 +153,8 @@ class ReconstructionReport:
             "vertices": self.vertices, "faces": self.faces,
             "seconds": {k: round(v, 3) for k, v in self.seconds.items()},
             "warnings": list(self.warnings),
+            "drift_mm": None if self.drift_mm is None else dict(self.drift_mm),
+            "rest_pose_fusion": self.rest_pose_fusion,
         }
 
 
@@ -155,7 +164,8 @@ class BodyReconstruction:
 
     vertices (V, 3) float64 m; faces (F, 3) int32, outward; poses (K, 4, 4) frame
     camera -> model space for report.frames_used; floor (4,) plane n.x + d = 0 with
-    n up, or None when no floor was seen.
+    n up, or None when no floor was seen. rest_pose: what fusion in the rest pose did
+    (core.canonical; None when switched off).
     """
 
     vertices: np.ndarray
@@ -163,6 +173,7 @@ class BodyReconstruction:
     report: ReconstructionReport
     poses: np.ndarray
     floor: np.ndarray | None = None
+    rest_pose: CanonicalResult | None = None
 
     @property
     def messages(self) -> tuple[str, ...]:
@@ -348,6 +359,39 @@ def _reconstruct(capture: Capture, settings: ReconstructSettings,
     tick(0.9, "decimating")
     vertices, faces = finish_mesh(vertices, faces, settings.target_vertices)
     seconds["mesh"] = time.perf_counter() - t0
+
+    # 5. a subject who moved while turning: fuse again in the rest pose (core/canonical)
+    canon = None
+    if settings.canonical.mode != "off":
+        t0 = time.perf_counter()
+        views = [TurntableView(cleaned[i].points, cleaned[i].normals, reg.poses[i]) for i in used]
+
+        def surface(p, n):
+            v, f = close_surface(p, n, floor, settings)
+            return finish_mesh(v, f, settings.target_vertices)
+
+        def distance(va, fa, vb, fb):
+            return chamfer_distance(va, fa, vb, fb, n=20000)["chamfer"]
+
+        try:
+            canon = fuse_in_rest_pose(vertices, faces, views, intr, settings.canonical, turn,
+                                      tracker=skeleton0 if used[0] == 0 else None,
+                                      tick=lambda f, m: tick(0.92 + 0.07 * f, m),
+                                      surface=surface, distance=distance)
+        except Cancelled:
+            raise
+        except DepthPoseError as exc:      # the rig cannot be embedded in this model
+            warnings.append(f"the model could not be rigged to fuse it in the subject's rest "
+                            f"pose ({exc}); it is fused rigidly")
+        if canon is not None:
+            vertices, faces = canon.vertices, canon.faces
+            warnings.extend(_drift_warnings(canon, settings.canonical))
+            out = {used[k] for k, _ in canon.rejected}
+            for k, why in canon.rejected:
+                rejected.append((frames[used[k]].index, f"{frames[used[k]].depth.name}: {why}"))
+            rejected.sort()
+            used = [i for i in used if i not in out]
+        seconds["rest_pose"] = time.perf_counter() - t0
     checks = mesh_checks(vertices, faces)
     if not checks["watertight"]:
         warnings.append("the final mesh is not watertight (see edge_manifold / components)")
@@ -357,10 +401,44 @@ def _reconstruct(capture: Capture, settings: ReconstructSettings,
         frames_rejected=tuple(rejected), turn_deg=turn, loop_closed=reg.loop_closed,
         loop_drift_deg=reg.loop_drift_deg, icp_rmse_mm=reg.rmse_mm, axis_tilt_deg=reg.axis_tilt_deg,
         vertices=len(vertices), faces=len(faces), seconds=seconds, warnings=tuple(warnings),
-        **checks)
+        drift_mm=canon.drift_mm or None if canon is not None else None,
+        rest_pose_fusion=bool(canon is not None and canon.applied), **checks)
     tick(1.0, "done")
     return BodyReconstruction(vertices=vertices, faces=faces, report=report,
-                              poses=np.array([reg.poses[i] for i in used]), floor=floor)
+                              poses=np.array([reg.poses[i] for i in used]), floor=floor,
+                              rest_pose=canon)
+
+
+#: What to ask of a subject who moved too much while turning.
+ASK_SUBJECT = ("ask the subject to hold the arms still a hand's width from the body, to look "
+               "at one point ahead, and to keep the weight on both feet while turning")
+
+
+def _drift_warnings(canon: CanonicalResult, cs: CanonicalSettings) -> list[str]:
+    """Warnings on how much the subject moved (limbs beyond what fusion corrects,
+    frames left out)."""
+    from .canonical import SKIP_LIMBS
+
+    out = []
+    # fused in the rest pose: beyond what that corrects; fused rigidly: beyond what a
+    # still subject measures (the head and arms; the legs' one-view fit error is as
+    # large as a weight shift)
+    limit = cs.warn_drift_mm if canon.applied else cs.skip_drift_mm
+    limbs = canon.drift_mm if canon.applied else {k: canon.drift_mm[k] for k in SKIP_LIMBS
+                                                   if k in canon.drift_mm}
+    beyond = {k: v for k, v in limbs.items() if v > limit}
+    if beyond:
+        what = ", ".join(f"{k} {v:.0f} mm" for k, v in sorted(beyond.items(), key=lambda kv: -kv[1]))
+        how = (f"fusion in the rest pose corrects up to about {limit:.0f} mm" if canon.applied
+               else f"the turn is fused rigidly, which assumes under {limit:.0f} mm; "
+                    "--rest-pose on fuses it in the rest pose")
+        out.append(f"the subject moved while turning ({what}; {how}): parts of the body may "
+                   f"be doubled or thickened; {ASK_SUBJECT}")
+    if canon.rejected:
+        out.append(f"{len(canon.rejected)} turntable frames moved too much to be explained by "
+                   f"a pose of the body and are left out; {ASK_SUBJECT}")
+    out.extend(n for n in canon.notes if "cannot be explained" in n)
+    return out
 
 
 class _Ticker:
