@@ -328,6 +328,17 @@ def fit_turntable(rig, views: list[TurntableView], intrinsics: Intrinsics,
     return poses, fits, time.perf_counter() - t0
 
 
+#: Leg joints (hips down) whose points warp_to_rest leaves where the rigid registration
+#: put them when STILL_LEGS.
+_LEG_JOINTS = [sk.JOINT_INDEX[n] for n in sk.JOINT_NAMES
+               if n.startswith(("Hip", "Knee", "Ankle", "Foot")) and n != "HipCenter"]
+#: The legs are not warped: the feet stand on the turntable, the legs move only with
+#: the weight shift, and their one-view fits are as noisy as that (drift 3-7 mm on a
+#: still subject, bench_sway). Calibration body dev_m_lanky, issue-15 sway: 3.51 ->
+#: 3.44 mm mean Chamfer with the legs left as registered.
+STILL_LEGS = True
+
+
 def warp_to_rest(rig, view: TurntableView, pose: sk.Pose, target: sk.Pose):
     """The view's points and normals warped from ``pose`` into ``target`` (both model
     space): each point takes the blended transform of its nearest posed model vertex,
@@ -343,6 +354,12 @@ def warp_to_rest(rig, view: TurntableView, pose: sk.Pose, target: sk.Pose):
     # per vertex: x_target = B_lin (A_lin^-1 (x - A_t)) + B_t
     L = np.einsum("vab,vbc->vac", B[:, :, :3], np.linalg.inv(A[:, :, :3]))        # (V, 3, 3)
     t = B[:, :, 3] - np.einsum("vab,vb->va", L, A[:, :, 3])
+    if STILL_LEGS:
+        # the feet stand on the turntable: the legs keep the rigid registration (their
+        # share of the weights blends the warp into none)
+        w = np.asarray(rig.weights[:, _LEG_JOINTS].sum(axis=1)).ravel()[:, None]
+        L = (1 - w[:, :, None]) * L + w[:, :, None] * np.eye(3)
+        t = (1 - w) * t
     Ln, tn = L[near], t[near]
     out = np.einsum("nab,nb->na", Ln, x) + tn
     nrm = np.einsum("nab,nb->na", Ln, n)     # the blends are near rotations: L ~ L^-T

@@ -81,8 +81,9 @@ def test_warp_to_rest_undoes_a_known_pose(rest_body):
 
     b = rest_body
     rig = Rig(b.vertices, b.faces, b.joints, sp.csr_matrix(b.weights.astype(np.float64)))
-    rot, off = turntable_sway(b.joints, 8, np.random.default_rng(3), replace(ISSUE_15_SWAY,
-                                                                              arms_deg=8.0))
+    # no weight shift: the warp leaves the legs where they stand (canonical.STILL_LEGS)
+    rot, off = turntable_sway(b.joints, 8, np.random.default_rng(3),
+                              replace(ISSUE_15_SWAY, arms_deg=8.0, shift_m=0.0))
     rest = sk.Pose(np.tile(np.eye(3), (18, 1, 1)), np.zeros(3))
     k = int(np.argmax(np.abs(rot[:, J["ShoulderLeft"]] - np.eye(3)).sum(axis=(1, 2))))
     pose = sk.Pose(rot[k], off[k])
@@ -136,7 +137,8 @@ def test_rest_pose_fusion_is_closed_and_no_worse_than_rigid(sway_turn):
     d_rigid = R.chamfer_distance(rv, rf, truth.rest_vertices, truth.faces, n=30000)["chamfer"]
     d_rest = R.chamfer_distance(body.vertices, body.faces, truth.rest_vertices, truth.faces,
                                 n=30000)["chamfer"]
-    # measured on this fixture: rigid 3.20, rest-pose 3.24 mm (no gain: canonical.py)
+    # measured on this fixture: rigid 3.20, rest-pose 3.19 mm (no gain yet: canonical.py);
+    # harmless within the 0.4-0.5 mm its fits' noise costs a still subject (bench_sway)
     assert d_rest < d_rigid + 0.0005, (d_rigid, d_rest)
     assert body.report.watertight and body.report.components == 1
     info = body.report.to_json()
