@@ -195,13 +195,13 @@ def _add_reconstruct_parser(sub) -> None:
                      help="TSDF voxel size in millimetres (default 5)")
     rec.add_argument("--sample-fraction", type=float, default=0.05, metavar="F",
                      help="share of points kept by the curvature-adaptive sampling (default 0.05)")
-    rec.add_argument("--rest-pose", choices=("measure", "auto", "on", "off"), default="measure",
-                     help="a subject who moves while turning: measure (default) how far each "
-                          "limb drifted over the turn (reconstruction.json drift_mm) and fuse "
-                          "rigidly; on: fuse the frames in the subject's rest pose (a rig "
-                          "fitted to every frame, experimental: no closer to the true body "
-                          "yet); auto: so when the head or an arm drifted over 12 mm; off: "
-                          "neither")
+    rec.add_argument("--rest-pose", choices=("auto", "measure", "on", "off"), default="auto",
+                     help="a subject who moves while turning: auto (default) measures how far "
+                          "each limb drifted over the turn (reconstruction.json drift_mm) and, "
+                          "when the head or an arm drifted over 12 mm, fuses the frames in the "
+                          "subject's rest pose (a rig fitted to the frames, their points warped "
+                          "back by inverse skinning); measure: only measure; on: always; off: "
+                          "neither (rigid fusion, no fits)")
     rec.add_argument("--quiet", action="store_true", help="no progress lines")
     rec.set_defaults(run=_cmd_reconstruct)
 

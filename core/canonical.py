@@ -21,14 +21,14 @@ the turn (limb_drift, reported per limb); then frames FIT_EVERY_DEG apart are fi
 and the poses between are interpolated. A frame the fitted body cannot explain (a
 jerk, a step) is left out.
 
-What it achieves (bench/bench_sway.py, 90-frame turns, issue-15 sway): the fits
-follow only part of the sway (true drift 22-31 mm at the arms of dev_teen, measured
-the same; dev_m_elder 23-26 true, 10-14 measured), and one-view fit noise adds
-about 0.4 mm of blur (a still subject: 1.05 -> 1.48 mm mean Chamfer after a rigid
-alignment). With the true poses (and the true rig) instead the same warp and surface give
-1.06 mm on dev_m_lanky (rigid fusion 3.48): the machinery is sound, the fits are the
-limit. Hence the default mode "measure": the drift is measured and reported, the
-model stays the rigid one. No bpy.
+What it achieves (bench/bench_sway.py, 90-frame turns, issue-15 sway, library
+bodies): the model gets closer to the true body on every turn measured (mean Chamfer
+0.1-0.8 mm less), the arms and hands lose their doubled, ragged surface; but the fits
+follow only part of the sway (true drift 23-26 mm at the arms of dev_m_elder, 10-14
+measured), and one-view fit noise adds blur (a still subject forced through the pass:
+1.05 -> 1.31 mm after a rigid alignment), so the model stays short of a still
+subject's. With the true poses (and the true rig) instead the same warp and surface
+give 1.06 mm on dev_m_lanky (rigid fusion 3.48): the fits are the limit. No bpy.
 """
 from __future__ import annotations
 
@@ -85,14 +85,14 @@ MODES = ("measure", "auto", "on", "off")
 class CanonicalSettings:
     """Settings of fusion in the rest pose (metres, millimetres where named _mm).
 
-    mode: "measure" (default: fit the probe frames, report the drift, keep the rigid
-      model), "auto" (fuse in the rest pose when the head or an arm drifted more than
-      skip_drift_mm), "on" (always), "off" (nothing: no fits, no drift). "measure" is
-      the default because on the two held-out bodies under the issue-15 sway the
-      rest-pose model was no closer to the true body than the rigid one (bench_sway:
-      mean Chamfer 5.05 -> 5.07 and 3.74 -> 3.71 mm; after a rigid alignment to the
-      true body, 1.93 -> 2.27 and 1.85 -> 2.22): the one-view fits follow only part
-      of the sway (module docstring).
+    mode: "auto" (default: fuse in the rest pose when the head or an arm drifted more
+      than skip_drift_mm, else keep the rigid model), "measure" (fit the probe frames,
+      report the drift, keep the rigid model), "on" (always), "off" (nothing: no fits,
+      no drift). With the legs left as registered (STILL_LEGS) the rest-pose model was
+      closer to the true body than the rigid one on every issue-15 sway turn of the
+      library measured (bench_sway, mean Chamfer, e.g. held-out dev_teen 5.05 -> 4.87,
+      dev_m_elder 3.74 -> 3.60 mm), while a still subject measures 3-4 mm of arm drift
+      and keeps its rigid model.
     skip_drift_mm: below this largest limb drift the rigid model is kept (the pass
       cannot gain, only cost). See SKIP_DRIFT_MM.
     iterations: at most this many rounds of rig, poses, warp and fuse; converged_mm:
@@ -108,7 +108,7 @@ class CanonicalSettings:
     fit: the articulated fit of each frame.
     """
 
-    mode: str = "measure"
+    mode: str = "auto"
     skip_drift_mm: float = SKIP_DRIFT_MM
     iterations: int = 1
     converged_mm: float = 0.3

@@ -1,9 +1,10 @@
 """Issue 15: a subject who moves while turning. The synthetic sway (core/synth/poses.py
 turntable_sway) and fusion in the rest pose (core/canonical.py).
 
-One small sway turntable (a generated body, 24 frames, strong sway) is written and
-reconstructed once per session with the rest-pose pass forced on, which gives the
-rigid model it starts from and the rest-pose model in one run.
+Two small turntables of the held-out body dev_teen are written and reconstructed once
+per session: 30 frames with the issue-15 sway (the rest-pose pass forced on, which
+gives the rigid model it starts from and the rest-pose model in one run) and 24 still
+frames (the default settings).
 """
 from __future__ import annotations
 
@@ -157,6 +158,29 @@ def test_drift_in_the_report_follows_the_truth(sway_turn):
     for limb in ("left arm", "right arm"):
         assert 0.4 * true[limb] < got[limb] < 1.2 * true[limb] + 5, (limb, got, true)
         assert got[limb] > C.SKIP_DRIFT_MM
+
+
+@pytest.fixture(scope="session")
+def still_turn(tmp_path_factory):
+    root = tmp_path_factory.mktemp("still")
+    cap, truth = synth.write_synthetic_capture(
+        root / "cap", seed=11, turntable_frames=STILL_FRAMES, pose_frames=0, clean_depth=False,
+        sway_deg=0.0, body=TEEN)
+    return R.reconstruct_body(open_capture(cap, require_poses=False))
+
+
+STILL_FRAMES = 24
+
+
+def test_a_still_subject_keeps_the_rigid_model(still_turn):
+    """The default (auto) measures a still subject's drift under the gate and keeps the
+    rigid model as it was (bench_sway: arms 3-4 mm on all eight bodies)."""
+    body = still_turn
+    rp = body.rest_pose
+    assert not rp.applied and not body.report.rest_pose_fusion
+    assert body.vertices is rp.rigid[0]
+    assert max(body.report.drift_mm[k] for k in C.SKIP_LIMBS) < C.SKIP_DRIFT_MM
+    assert not any("moved while turning" in w for w in body.report.warnings)
 
 
 def test_synth_cli_sway_options(tmp_path):

@@ -87,15 +87,15 @@ def test_body_is_close_closed_and_reported(turn, body):
     assert js["frames_registered"] == FRAMES and js["watertight"] is True
 
 
-def test_drift_is_measured_and_the_rigid_model_kept(turn, body):
-    """Issue 15: by default the drift over the turn is measured and reported, and the
-    model is the rigid fusion's, unchanged (this turn's mild 1-degree sway)."""
+def test_drift_is_measured_and_reported(turn, body):
+    """Issue 15: the drift over the turn is measured and reported; this turn's mild
+    1-degree sway moves a wrist over the 12 mm a rigid fusion assumes, so the model
+    is fused in the rest pose (and still passes the test above)."""
     from depth_pose.core.canonical import limb_drift
     _, truth = turn
     result, _ = body
     rp, rep = result.rest_pose, result.report
-    assert rp is not None and not rp.applied and not rep.rest_pose_fusion
-    assert rp.rigid[0] is result.vertices or np.array_equal(rp.rigid[0], result.vertices)
+    assert rp is not None and rp.applied and rep.rest_pose_fusion
     assert set(rep.drift_mm) == {"head", "torso", "left arm", "right arm", "left leg", "right leg"}
     back = np.array([(j - T[:3, 3]) @ T[:3, :3]
                      for T, j in zip(truth.turntable_transforms, truth.turntable_joints)])
@@ -104,9 +104,7 @@ def test_drift_is_measured_and_the_rigid_model_kept(turn, body):
     # 8 of 15, head and torso 2 of 2): within half the truth plus the still subject's 4 mm
     for limb in ("head", "torso", "left arm", "right arm"):
         assert abs(rep.drift_mm[limb] - true[limb]) < 0.5 * true[limb] + 4.0, (rep.drift_mm, true)
-    # above the 12 mm a rigid fusion assumes: said, with what to ask of the subject
-    assert any("moved while turning" in w and "right arm" in w and "ask the subject" in w
-               for w in rep.warnings), rep.warnings
+    assert not any("moved while turning" in w for w in rep.warnings)   # under 50 mm
 
 
 def test_progress_and_cancel(turn, body):
