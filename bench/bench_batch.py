@@ -5,6 +5,7 @@ of pose frames, the cost of rewriting results.json per frame, and frames per sec
     PYTHONPATH=<src> .venv/bin/python bench/bench_batch.py --memory [--frames 50 200 900]
     PYTHONPATH=<src> .venv/bin/python bench/bench_batch.py --results-cost
     PYTHONPATH=<src> .venv/bin/python bench/bench_batch.py --fps [--captures 4 --frames 10]
+    PYTHONPATH=<src> .venv/bin/python bench/bench_batch.py --retained [--frames 50 300] [--tree DIR]
 
 Data: one small synthetic capture (core/synth, seed 11, 4 pose frames, default room,
 Kinect v2) whose pose frames are copied under new numbers up to N frames; the rig is
@@ -135,6 +136,50 @@ def bench_memory(tmp: Path, counts, max_iterations: int, smooth: float = 0.0) ->
         shutil.rmtree(out / "completed", ignore_errors=True)     # disk: ~0.8 MB per frame
 
 
+_RETAINED_CHILD = """
+import gc, sys, tracemalloc
+from pathlib import Path
+from depth_pose.core import pipeline
+from depth_pose.core.fit import FitSettings
+cap, rig, out, iters = Path(sys.argv[1]), Path(sys.argv[2]), Path(sys.argv[3]), int(sys.argv[4])
+settings = pipeline.PipelineSettings(fit=FitSettings(max_iterations=iters), write_completed=False)
+tracemalloc.start()
+report = pipeline.run_pipeline(cap, out, settings, rig_dir=rig)
+gc.collect()
+current, peak = tracemalloc.get_traced_memory()
+print(f"{current / 2**20:.3f} {peak / 2**20:.3f} {report.fitted}")
+"""
+
+
+def bench_retained(tmp: Path, counts, max_iterations: int, tree: Path | None = None) -> None:
+    """Python memory (tracemalloc) a fit still holds when its sequence is done (the
+    report's fits included) and its peak, against the number of frames: what grows with
+    the frames. ``tree``: another checkout to measure (e.g. the commit before)."""
+    cap, rig = make_source(tmp)
+    src = _src_dir(tmp) if tree is None else tmp / "src_other"
+    if tree is not None and not src.exists():
+        src.mkdir()
+        (src / "depth_pose").symlink_to(tree, target_is_directory=True)
+    env = dict(os.environ, PYTHONPATH=str(src))
+    print(f"run_pipeline --rig, max_iterations {max_iterations}, no completed meshes; "
+          f"tree {tree or HERE}")
+    print(f"{'frames':>7} {'held after MiB':>15} {'per frame kB':>13} {'traced peak MiB':>16}")
+    for n in counts:
+        capture = lengthen(cap, n, tmp / f"ret{n}")
+        out = tmp / f"retout{n}"
+        shutil.rmtree(out, ignore_errors=True)
+        p = subprocess.run([sys.executable, "-c", _RETAINED_CHILD, str(capture), str(rig),
+                            str(out), str(max_iterations)], env=env, capture_output=True,
+                           text=True)
+        if p.returncode:
+            print(p.stderr[-2000:])
+            continue
+        held, peak, fitted = p.stdout.split()[-3:]
+        print(f"{n:7d} {float(held):15.2f} {float(held) * 1024 / n:13.2f} {float(peak):16.2f}"
+              f"  ({fitted} fitted)", flush=True)
+        shutil.rmtree(tmp / f"ret{n}", ignore_errors=True)
+
+
 def bench_results_cost(counts=(50, 200, 900)) -> None:
     """Seconds spent writing results.json + fit_state.json per frame as the run grows
     (ResultsFolder.add_frame and FitState.add with realistic entries, no fitting)."""
@@ -195,6 +240,10 @@ def main() -> None:
     ap.add_argument("--max-iterations", type=int, default=None)
     ap.add_argument("--smooth", type=float, default=0.0, help="--memory: fit --smooth FRAMES")
     ap.add_argument("--keep", type=Path, default=None, help="work folder to keep")
+    ap.add_argument("--retained", action="store_true",
+                    help="Python memory a fit holds after its sequence (tracemalloc)")
+    ap.add_argument("--tree", type=Path, default=None,
+                    help="--retained: measure this checkout instead (e.g. an older commit)")
     args = ap.parse_args()
     tmp = args.keep or Path(tempfile.mkdtemp(prefix="bench_batch_"))
     tmp.mkdir(parents=True, exist_ok=True)
@@ -202,6 +251,8 @@ def main() -> None:
         if args.memory:
             bench_memory(tmp, args.frames or [50, 200, 900], args.max_iterations or 5,
                          args.smooth)
+        if args.retained:
+            bench_retained(tmp, args.frames or [50, 300], args.max_iterations or 1, args.tree)
         if args.results_cost:
             bench_results_cost(tuple(args.frames or (50, 200, 900)))
         if args.fps:

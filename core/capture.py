@@ -111,8 +111,57 @@ def write_intrinsics(path: Path, intrinsics: Intrinsics) -> None:
 def read_depth_png(path: Path, intrinsics: Intrinsics) -> np.ndarray:
     """A depth frame in metres: (H, W) float32, 0 where there is no reading."""
     raw = _read_png_uint16(Path(path), intrinsics)
+    _check_unit(Path(path), raw, intrinsics)
     depth = raw.astype(np.float32) * np.float32(intrinsics.depth_scale)
     return depth
+
+
+def _check_unit(path: Path, raw: np.ndarray, intrinsics: Intrinsics) -> None:
+    """A frame in another unit than the capture's depth_scale (core.checks) is an error."""
+    from .checks import depth_unit_problem
+
+    problem = depth_unit_problem(raw, intrinsics.depth_scale)
+    if problem is not None:
+        raise DepthPoseError(f"{path}: {problem}; re-export this frame in the capture's unit "
+                             "(the other frames read as they should)")
+
+
+#: Frames per sequence whose unit open_capture checks: when every one of them is in
+#: another unit than depth_scale, the capture (not each frame) is refused.
+UNIT_SAMPLE_FRAMES = 3
+
+
+def _check_sequence_unit(frames, intrinsics: Intrinsics, intr_path: Path) -> None:
+    """Refuse a sequence whose first readable frames all hold another unit than
+    depth_scale: one error for the capture, naming intrinsics.json and the fix."""
+    from .checks import depth_unit_problem, likely_unit
+
+    problems, medians = [], []
+    for frame in frames:
+        try:
+            raw = _read_png_uint16(frame.depth, intrinsics)
+        except DepthPoseError:
+            continue
+        problem = depth_unit_problem(raw, intrinsics.depth_scale)
+        if problem is None and (raw > 0).sum() >= 100:
+            return                                     # a frame in the declared unit
+        if problem is not None:
+            problems.append((frame.depth, problem))
+            medians.append(float(np.median(raw[raw > 0])))
+        if len(problems) == UNIT_SAMPLE_FRAMES:
+            break
+    if not problems:
+        return
+    guess = likely_unit(float(np.median(medians)))
+    source = f"{intr_path} says" if intr_path.exists() else \
+        "without intrinsics.json the capture is taken for"
+    fix = (f"set \"depth_scale\": {guess[0]:g} in {intr_path.name}" if guess else
+           "check depth_scale in intrinsics.json") + ", or re-export the frames in units of " \
+        f"{intrinsics.depth_scale:g} m"
+    raise DepthPoseError(f"{problems[0][0].parent}: the depth frames are not in the capture's "
+                         f"unit ({source} depth_scale {intrinsics.depth_scale:g} m per "
+                         f"value; the first {len(problems)} readable frames all disagree, "
+                         f"{problems[0][0].name}: {problems[0][1]}); {fix}")
 
 
 def write_depth_png(path: Path, depth_m: np.ndarray, intrinsics: Intrinsics) -> None:
@@ -177,6 +226,7 @@ class Skeleton:
     joints: np.ndarray
     kinect_joints: dict[str, np.ndarray] = field(default_factory=dict)
     dropped: tuple[str, ...] = ()
+    convention: str = "opencv"          # as the file declared it
 
     @property
     def valid(self) -> np.ndarray:
@@ -244,7 +294,8 @@ def read_skeleton(path: Path) -> Skeleton:
             "convention right?)" if dropped else "it lists no joints"
         raise DepthPoseError(f"{path}: no usable joint ({what}); delete the file to fit this "
                              "frame without a tracker start, or re-export the skeleton")
-    return Skeleton(joints=joints, kinect_joints=kinect, dropped=tuple(sorted(dropped)))
+    return Skeleton(joints=joints, kinect_joints=kinect, dropped=tuple(sorted(dropped)),
+                    convention=convention)
 
 
 def write_skeleton(path: Path, kinect_joints: dict[str, np.ndarray],
@@ -337,6 +388,7 @@ def open_capture(root: Path, require_turntable: bool = True,
                 if first_error is not None:
                     raise DepthPoseError(f"no frame of {frames[0].depth.parent} can be read as "
                                          f"the intrinsics say; the first: {first_error}")
+            _check_sequence_unit(frames, intrinsics, intr_path)
     elif check_headers:
         for frame in capture.turntable + capture.poses:
             _check_png_header(frame.depth, intrinsics)

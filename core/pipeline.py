@@ -21,7 +21,7 @@ from .capture import Capture, FrameFiles, open_capture
 from .errors import DepthPoseError
 from .fit import FitModel, FitSettings, FrameFit, fit_frame, voxel_sample
 from .initial import choose_start
-from .results import FitState, FrameResult, ResultsFolder
+from .results import FitState, FitTrack, FrameResult, ResultsFolder
 
 Progress = Callable[[float, str], bool]
 
@@ -54,7 +54,7 @@ class PipelineReport:
     seconds: float
     messages: tuple[str, ...] = ()
     rig: object = None
-    fits: tuple = ()
+    fits: object = ()                  # core.results.FitTrack: FittedPose or None per frame
     floor_plane: np.ndarray | None = None
 
 
@@ -117,12 +117,12 @@ def run_pipeline(capture_dir: Path, out_dir: Path, settings: PipelineSettings = 
 
 
 def _report(capture, rig, fits, background, messages, t0) -> "PipelineReport":
-    fitted = [f for f in fits if f is not None]
-    rmse = float(np.mean([f.rmse for f in fitted])) if fitted else float("nan")
-    return PipelineReport(frames=len(capture.poses), fitted=len(fitted),
-                          failed=len(capture.poses) - len(fitted), mean_rmse=rmse,
+    rmses = fits.fitted_rmse()        # fits: a FitTrack (compact; indexing gives poses)
+    rmse = float(np.mean(rmses)) if len(rmses) else float("nan")
+    return PipelineReport(frames=len(capture.poses), fitted=len(rmses),
+                          failed=len(capture.poses) - len(rmses), mean_rmse=rmse,
                           seconds=time.perf_counter() - t0, messages=tuple(messages),
-                          rig=rig, fits=tuple(fits), floor_plane=background.floor_plane)
+                          rig=rig, fits=fits, floor_plane=background.floor_plane)
 
 
 def run_settings(settings: PipelineSettings, capture_dir: Path) -> dict:
@@ -164,7 +164,7 @@ def _resume(capture_dir, out_dir, settings, progress, messages, t0) -> "Pipeline
     capture = open_capture(capture_dir, require_turntable=False, check_headers="any")
     rig = read_rig_folder(out_dir, weights=settings.weights).rig   # the run's own, as it is
     results = ResultsFolder.reopen(out_dir)
-    done = {f.frame: f for f in results.results.frames
+    done = {f.frame: f for f in results.frames()
             if f.error is None and f.joints is not None and f.frame in state.poses}
     messages.append(f"resumed {out_dir}: {len(done)} of {len(capture.poses)} frames were "
                     "fitted already")
@@ -231,7 +231,7 @@ def pose_background(capture: Capture, messages: list[str] | None = None, count: 
         if (depth > 0).any():
             depths.append(depth)
             if up is None:
-                up = skeleton_up(_frame_tracker(capture, frame)[0])
+                up = skeleton_up(_frame_tracker(capture, frame, depth)[0])
         if len(depths) == count:
             break
     if not depths:
@@ -268,14 +268,18 @@ def fit_sequence(capture: Capture, rig, background, settings: PipelineSettings,
     and warm-start the next frame as they did. With ``settings.smooth`` > 0 (a cut-off in
     Hz) the fitted motion is then cleaned (core.temporal.clean_motion, guarded by the
     data: _smooth_sequence) and the entries rewritten.
-    Returns one FrameFit (or None) per frame.
+    Returns a FitTrack: one FittedPose (pose, joints, rmse) or None per frame, as compact
+    arrays; nothing else is kept per frame (with --smooth: each frame's data sample).
     """
     from .clean import CleanSettings, NoPersonError, clean_frame, is_plausible_person
 
+    from .checks import body_parts, seen_tolerance, unseen_joints
+
     model = FitModel(rig, settings.fit)
-    fits: list[FrameFit | None] = []
+    parts = body_parts(rig.weights)
+    fits = FitTrack(len(capture.poses))        # compact: nothing else is kept per frame
     frame_data: dict[int, np.ndarray] = {}     # data samples (K, 3), for re-scoring smoothed poses
-    records: dict[int, FrameResult] = {}
+    records: dict[int, FrameResult] = {}       # only with --smooth (it rewrites them)
     previous = None
     prior_centre = None
     n = len(capture.poses)
@@ -296,7 +300,8 @@ def fit_sequence(capture: Capture, rig, background, settings: PipelineSettings,
             continue
         try:
             depth = capture.depth(frame)
-            tracker_joints, tracker_note = _frame_tracker(capture, frame)
+            tracker_joints, tracker_note = _frame_tracker(capture, frame, depth,
+                                                          background.floor_plane)
             # where the person is and how their body runs: the tracker's skeleton, or else
             # the previous fit's, keeps a body the depth splits (a squat) in one piece
             hint = tracker_joints if tracker_joints is not None and np.isfinite(tracker_joints).any() \
@@ -331,6 +336,13 @@ def fit_sequence(capture: Capture, rig, background, settings: PipelineSettings,
             notes.append(tracker_note)
         if result.rmse >= result.rmse_init:
             notes.append("the fit did not improve on its start: the start is kept")
+        posed = completed_body(rig, result)
+        unseen = unseen_joints(posed, parts, result.joints, cleaned.depth, capture.intrinsics,
+                               seen_tolerance(result.rmse, float(np.median(posed[:, 2])),
+                                              capture.intrinsics))
+        if unseen:
+            notes.append(f"{len(unseen)} of 18 joints unseen (outside the image, or no data "
+                         f"on the body parts meeting there): {', '.join(unseen)}")
         seconds = time.perf_counter() - t0
         fits.append(result)
         previous = result
@@ -339,17 +351,20 @@ def fit_sequence(capture: Capture, rig, background, settings: PipelineSettings,
             # what re-scoring needs: the fit's data sample (the depth is read again from
             # disk then), so a long sequence does not hold every frame's image and points
             frame_data[k] = cleaned.points[voxel_sample(cleaned.points, settings.fit.data_spacing)]
-        records[k] = FrameResult(
+        record = FrameResult(
             frame=frame.index, depth=depth_rel, joints=result.joints,
             init_joints=result.init_joints, rmse_init_m=result.rmse_init, rmse_m=result.rmse,
             iterations=result.iterations, converged=result.converged, seconds=seconds,
-            notes=tuple(notes), energies_m2=tuple(result.energies))
+            notes=tuple(notes), energies_m2=tuple(result.energies),
+            unseen_joints=tuple(unseen))
+        if settings.smooth > 0:
+            records[k] = record
         if state is not None:
             state.add(frame.index, result.pose)
         if results is not None:
-            results.add_frame(records[k])
+            results.add_frame(record)
             if settings.write_completed:
-                results.write_completed(frame.index, completed_body(rig, result), rig.faces)
+                results.write_completed(frame.index, posed, rig.faces)
     if settings.smooth > 0 and settings.fit.solver == "articulated":
         fits = _smooth_sequence(model, capture, fits, frame_data, records, settings, results)
     if progress is not None:
@@ -378,7 +393,10 @@ def _smooth_sequence(model, capture, fits, frame_data, records, settings, result
 
     rest = model.rig.rest_joints
     fps = float(getattr(capture.intrinsics, "fps", 30.0) or 30.0)
-    out = list(fits)
+    fits = list(fits)
+    out = FitTrack(len(fits))
+    for f in fits:
+        out.append(f)
     runs, run = [], []
     for k, f in enumerate(fits + [None]):
         if f is not None:
@@ -449,8 +467,11 @@ def completed_body(rig, result: FrameFit) -> np.ndarray:
     return rig.posed_vertices(result.pose)
 
 
-def _frame_tracker(capture: Capture, frame: FrameFiles) -> tuple[np.ndarray | None, str | None]:
-    """The frame's tracker joints (18, 3) m (NaN = absent) or None, and a note."""
+def _frame_tracker(capture: Capture, frame: FrameFiles, depth: np.ndarray | None = None,
+                   floor_plane=None) -> tuple[np.ndarray | None, str | None]:
+    """The frame's tracker joints (18, 3) m (NaN = absent) or None, and a note. With the
+    frame's depth (H, W) m (and floor plane), a skeleton in the other camera convention
+    than it declares is read in the right one, with a note (core.checks)."""
     if frame.skeleton is None:
         return None, None
     try:
@@ -458,5 +479,12 @@ def _frame_tracker(capture: Capture, frame: FrameFiles) -> tuple[np.ndarray | No
     except DepthPoseError as exc:
         return None, f"tracker skeleton ignored: {exc}"
     missing = int((~skel.valid).sum())
-    note = f"tracker skeleton lacks {missing} of 18 joints" if missing else None
-    return skel.joints, note
+    notes = [f"tracker skeleton lacks {missing} of 18 joints"] if missing else []
+    joints = skel.joints
+    if depth is not None:
+        from .checks import skeleton_convention
+
+        joints, flip = skeleton_convention(joints, skel.convention, depth, capture.intrinsics,
+                                           floor_plane, name=capture.relative(frame.skeleton))
+        notes += [flip] if flip else []
+    return joints, "; ".join(notes) or None

@@ -57,6 +57,7 @@ class FrameResult:
     error: str | None = None
     notes: tuple[str, ...] = ()
     energies_m2: tuple[float, ...] | None = None     # E(b) per iteration, [0] at the start
+    unseen_joints: tuple[str, ...] | None = None     # joints out of view or without data
 
     def to_json(self) -> dict:
         out: dict = {"frame": int(self.frame), "depth": self.depth}
@@ -78,6 +79,8 @@ class FrameResult:
             out["notes"] = list(self.notes)
         if self.energies_m2 is not None:
             out["energies_m2"] = [float(f"{e:.6g}") for e in self.energies_m2]
+        if self.unseen_joints is not None:
+            out["unseen_joints"] = list(self.unseen_joints)
         return out
 
     @staticmethod
@@ -92,7 +95,9 @@ class FrameResult:
             seconds=_float_or_none(data.get("seconds")), error=data.get("error"),
             notes=tuple(data.get("notes", ())),
             energies_m2=tuple(float(e) for e in data["energies_m2"])
-            if isinstance(data.get("energies_m2"), list) else None)
+            if isinstance(data.get("energies_m2"), list) else None,
+            unseen_joints=tuple(str(n) for n in data["unseen_joints"])
+            if isinstance(data.get("unseen_joints"), list) else None)
 
 
 @dataclass(frozen=True)
@@ -151,6 +156,81 @@ def read_results(out_dir: Path) -> Results:
         raise DepthPoseError(f"{path}: not a Depth Pose results file ({exc})") from None
 
 
+@dataclass(frozen=True)
+class FittedPose:
+    """What a run keeps of one fitted frame: pose, joints (18, 3) m camera space of the
+    frame, RMSE (m) at the fitted pose and at the start."""
+
+    pose: sk.Pose
+    joints: np.ndarray
+    rmse: float
+    rmse_init: float
+    free_transforms = None             # as FrameFit (core.pipeline.completed_body)
+
+
+class FitTrack:
+    """The fitted motion of a sequence as compact arrays, one slot per pose frame (None:
+    not fitted): local rotations (n, 18, 3, 3), root translations (n, 3), joints
+    (n, 18, 3) m, RMSEs (n,) m. 1.7 kB a frame (a FrameFit with its start, energies
+    and notes, kept per frame before, was ~16 kB). Indexing gives a FittedPose or None;
+    ``append`` takes a FrameFit, a FittedPose or None."""
+
+    def __init__(self, capacity: int = 16):
+        n = max(int(capacity), 1)
+        self._rot = np.empty((n, sk.NUM_JOINTS, 3, 3))
+        self._root = np.empty((n, 3))
+        self._joints = np.empty((n, sk.NUM_JOINTS, 3))
+        self._rmse = np.empty((n, 2))
+        self._ok = np.zeros(n, bool)
+        self._n = 0
+
+    def _grow(self) -> None:
+        for name in ("_rot", "_root", "_joints", "_rmse", "_ok"):
+            a = getattr(self, name)
+            b = np.zeros((2 * len(a),) + a.shape[1:], a.dtype)
+            b[:len(a)] = a
+            setattr(self, name, b)
+
+    def append(self, fit) -> None:
+        if self._n == len(self._ok):
+            self._grow()
+        self._n += 1
+        self[self._n - 1] = fit
+
+    def __setitem__(self, k: int, fit) -> None:
+        k = range(self._n)[k]
+        self._ok[k] = fit is not None
+        if fit is not None:
+            self._rot[k] = fit.pose.rotations
+            self._root[k] = fit.pose.root_translation
+            self._joints[k] = fit.joints
+            self._rmse[k] = (float(fit.rmse), float(fit.rmse_init))
+
+    def __len__(self) -> int:
+        return self._n
+
+    def __getitem__(self, k):
+        if isinstance(k, slice):
+            return [self[i] for i in range(self._n)[k]]
+        k = range(self._n)[k]
+        if not self._ok[k]:
+            return None
+        return FittedPose(sk.Pose(self._rot[k].copy(), self._root[k].copy()),
+                          self._joints[k].copy(), float(self._rmse[k, 0]),
+                          float(self._rmse[k, 1]))
+
+    def __iter__(self):
+        return (self[k] for k in range(self._n))
+
+    def fitted_rmse(self) -> np.ndarray:
+        """(m,) RMSE (m) of the fitted frames, in order."""
+        return self._rmse[:self._n][self._ok[:self._n], 0].copy()
+
+    def nbytes(self) -> int:
+        return sum(getattr(self, n)[:self._n].nbytes
+                   for n in ("_rot", "_root", "_joints", "_rmse", "_ok"))
+
+
 class ResultsFolder:
     """Writes one results folder. Create it before the run; call ``add_frame`` per frame."""
 
@@ -167,6 +247,8 @@ class ResultsFolder:
         self._stale = existing
         self.root.mkdir(parents=True, exist_ok=True)
         self.results = Results(model_vertices=None, rest_joints=None)
+        self._entries = _EntryFile(self.root / RESULTS_JSON, ',\n "frames": [\n  ', ",\n  ",
+                                   "\n ]\n}\n")
 
     def _clear_stale(self) -> None:
         for name in getattr(self, "_stale", ()):
@@ -186,7 +268,13 @@ class ResultsFolder:
             return cls(root)
         folder = cls.__new__(cls)
         folder.root = root
-        folder.results = read_results(root)
+        folder._stale = []
+        read = read_results(root)
+        folder.results = replace(read, frames=())
+        folder._entries = _EntryFile(root / RESULTS_JSON, ',\n "frames": [\n  ', ",\n  ",
+                                     "\n ]\n}\n")
+        for f in read.frames:          # rewritten in this version's layout at the next write
+            folder._entries.put(f.frame, json.dumps(f.to_json(), allow_nan=False))
         return folder
 
     def set_model(self, vertices: np.ndarray, faces: np.ndarray, rest_joints: np.ndarray,
@@ -200,12 +288,19 @@ class ResultsFolder:
         self._flush()
 
     def add_frame(self, result: FrameResult) -> None:
-        """Append (or replace, by frame number) one frame's entry and rewrite results.json."""
+        """Append (or replace, by frame number) one frame's entry and rewrite results.json.
+        The entry is written, not kept (``frames()`` reads them back)."""
         self._clear_stale()
-        frames = [f for f in self.results.frames if f.frame != result.frame] + [result]
-        frames.sort(key=lambda f: f.frame)
-        self.results = replace(self.results, frames=tuple(frames))
+        self._entries.put(result.frame, json.dumps(result.to_json(), allow_nan=False))
         self._flush()
+
+    def frames(self) -> tuple[FrameResult, ...]:
+        """Every frame entry written so far, in frame order (read back from results.json)."""
+        if self._entries.pending:
+            self._flush()
+        if not (self.root / RESULTS_JSON).is_file():
+            return ()
+        return read_results(self.root).frames
 
     def write_completed(self, frame: int, vertices: np.ndarray, faces: np.ndarray) -> Path:
         """Write completed/frame_XXXX.ply (the complete body in that frame's pose)."""
@@ -215,20 +310,104 @@ class ResultsFolder:
         return path
 
     def _flush(self) -> None:
-        """Rewrite results.json atomically; each frame's entry is serialised once (when it
-        is added), so a frame costs one string join, not a re-encoding of every frame."""
-        cache = self.__dict__.setdefault("_frame_text", {})
-        texts = []
-        for f in self.results.frames:
-            if cache.get(f.frame, (None,))[0] is not f:
-                cache[f.frame] = (f, json.dumps(f.to_json(), allow_nan=False))
-            texts.append(cache[f.frame][1])
+        """Rewrite results.json atomically (core.results._EntryFile: the entries already
+        written are copied from the file, not held in memory)."""
         head = Results(self.results.model_vertices, self.results.rest_joints,
                        skeleton=self.results.skeleton, extra=self.results.extra).to_json()
         head.pop("frames")
-        text = json.dumps(head, indent=1, allow_nan=False)[:-2] + ',\n "frames": [\n  ' \
-            + ",\n  ".join(texts) + "\n ]\n}\n"
-        _write_text_atomic(self.root / RESULTS_JSON, text)
+        self._entries.write(json.dumps(head, indent=1, allow_nan=False)[:-2])
+
+
+#: Bytes copied at a time from the previous file when an entry file is rewritten.
+_COPY_BLOCK = 1 << 20
+
+
+class _EntryFile:
+    """A JSON file that is a small head and a list (or object) of entries, one per frame,
+    rewritten atomically whenever an entry is added or replaced, without holding the
+    entries in memory: each entry's place (offset, length) in the current file is kept,
+    and a rewrite copies the unchanged runs of entries from the current file (block by
+    block, through the page cache) around the new ones. Memory: two integers per entry;
+    a rewrite costs one copy of the file, as writing the whole text did.
+
+    Layout: ``head + opener + entry + sep + entry ... + closer`` (entries in key order).
+    """
+
+    def __init__(self, path: Path, opener: str, sep: str, closer: str):
+        self.path = Path(path)
+        self.opener, self.sep, self.closer = opener.encode(), sep.encode(), closer.encode()
+        self.spans: dict[int, tuple[int, int]] = {}     # key -> (offset, length) on disk
+        self.pending: dict[int, bytes] = {}             # key -> entry not yet on disk
+
+    def put(self, key: int, text: str) -> None:
+        self.pending[int(key)] = text.encode("utf-8")
+
+    def drop(self, key: int) -> None:
+        self.pending.pop(int(key), None)
+        self.spans.pop(int(key), None)
+
+    def keys(self) -> list[int]:
+        return sorted(set(self.spans) | set(self.pending))
+
+    def write(self, head: str) -> None:
+        """Rewrite the file (head (str) + entries) through a temporary file, fsync and an
+        atomic rename: never torn."""
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = self.path.with_name(f".{self.path.name}.tmp{os.getpid()}")
+        order = self.keys()
+        spans: dict[int, tuple[int, int]] = {}
+        if self.spans and not self.path.is_file():
+            raise DepthPoseError(f"{self.path}: removed by another program while this run "
+                                 "writes it; run again (with --resume to keep what is left)")
+        old = open(self.path, "rb") if self.spans else None
+        try:
+            with open(tmp, "wb") as out:
+                start = head.encode("utf-8") + self.opener
+                out.write(start)
+                pos = len(start)
+                i = 0
+                while i < len(order):
+                    if i:
+                        out.write(self.sep)
+                        pos += len(self.sep)
+                    key = order[i]
+                    if key in self.pending:
+                        data = self.pending[key]
+                        out.write(data)
+                        spans[key] = (pos, len(data))
+                        pos += len(data)
+                        i += 1
+                        continue
+                    # a run of unchanged entries that lie one after another in the old file
+                    first, length = self.spans[key]
+                    end, j = first + length, i
+                    while j + 1 < len(order) and order[j + 1] not in self.pending and \
+                            self.spans[order[j + 1]][0] == end + len(self.sep):
+                        j += 1
+                        end = self.spans[order[j]][0] + self.spans[order[j]][1]
+                    old.seek(first)
+                    left = end - first
+                    while left > 0:
+                        block = old.read(min(left, _COPY_BLOCK))
+                        if not block:
+                            raise DepthPoseError(f"{self.path}: changed by another program "
+                                                 "while this run writes it")
+                        out.write(block)
+                        left -= len(block)
+                    for key2 in order[i:j + 1]:
+                        o, n = self.spans[key2]
+                        spans[key2] = (o - first + pos, n)
+                    pos += end - first
+                    i = j + 1
+                out.write(self.closer)
+                out.flush()
+                os.fsync(out.fileno())
+        finally:
+            if old is not None:
+                old.close()
+        os.replace(tmp, self.path)
+        self.spans = spans
+        self.pending = {}
 
 
 def _write_text_atomic(path: Path, text: str) -> None:
@@ -251,7 +430,12 @@ class FitState:
     def __init__(self, root: Path, settings: dict, poses: dict | None = None):
         self.path = Path(root) / FIT_STATE_JSON
         self.settings = dict(settings)
+        #: the poses this state was made or read with (a resumed run's); poses added
+        #: later are written to the file, not kept (a long run's memory stays flat)
         self.poses: dict[int, sk.Pose] = dict(poses or {})
+        self._entries = _EntryFile(self.path, ',\n "poses": {\n  ', ",\n  ", "\n }\n}\n")
+        for k, p in self.poses.items():
+            self._entries.put(k, _pose_entry(k, p))
 
     @classmethod
     def read(cls, root: Path) -> "FitState":
@@ -273,26 +457,28 @@ class FitState:
 
     def add(self, frame: int, pose: sk.Pose | None) -> None:
         """Record frame's pose (None: the frame has no pose, e.g. it failed) and write."""
+        self.poses.pop(int(frame), None)
         if pose is None:
-            self.poses.pop(int(frame), None)
+            self._entries.drop(frame)
         else:
-            self.poses[int(frame)] = pose
+            self._entries.put(frame, _pose_entry(frame, pose))
         self.write()
 
+    def has(self, frame: int) -> bool:
+        """Whether the file holds a pose of frame."""
+        return int(frame) in self._entries.spans or int(frame) in self._entries.pending
+
     def write(self) -> None:
-        """Rewrite the file atomically; each pose is serialised once."""
-        cache = self.__dict__.setdefault("_pose_text", {})
-        texts = []
-        for k, p in sorted(self.poses.items()):
-            if cache.get(k, (None,))[0] is not p:
-                entry = {"rotations": np.round(np.asarray(p.rotations), 12).reshape(-1, 9).tolist(),
-                         "root_translation": np.round(np.asarray(p.root_translation), 12).tolist()}
-                cache[k] = (p, f'"{k}": ' + json.dumps(entry, allow_nan=False))
-            texts.append(cache[k][1])
+        """Rewrite the file atomically (the poses already written are copied, not held)."""
         head = json.dumps({"format": FIT_STATE_FORMAT, "version": 1, "settings": self.settings},
                           indent=1, allow_nan=False)[:-2]
-        _write_text_atomic(self.path, head + ',\n "poses": {\n  ' + ",\n  ".join(texts)
-                           + "\n }\n}\n")
+        self._entries.write(head)
+
+
+def _pose_entry(frame: int, p: sk.Pose) -> str:
+    entry = {"rotations": np.round(np.asarray(p.rotations), 12).reshape(-1, 9).tolist(),
+             "root_translation": np.round(np.asarray(p.root_translation), 12).tolist()}
+    return f'"{int(frame)}": ' + json.dumps(entry, allow_nan=False)
 
 
 def write_mesh_ply(path: Path, vertices: np.ndarray, faces: np.ndarray) -> None:

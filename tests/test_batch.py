@@ -217,3 +217,42 @@ def test_inside_blender_jobs_run_in_this_process(small, tmp_path, monkeypatch):
                           rig=rig)
     assert rep.jobs == 1 and any("inside Blender" in n for n in rep.notes)
     assert [(r.capture, r.status, r.fitted) for r in rep.rows] == [("one", batch.DONE, POSES)]
+
+
+def test_blender_command_batch(bpy, addon, small, tmp_path, capsys, monkeypatch):
+    """``blender -b -c depth_pose batch ROOT --out OUT --jobs 2``: the bpy wheel has no
+    blender binary, so the command the enabled add-on registered (bpy.utils.
+    register_cli_command, handle kept in cli._handle) is called as Blender calls it
+    (BLENDER_NOTES.md section 3: the args after the command id; SystemExit is the exit
+    code: 1 for bad arguments, as every command), with the add-on's own core.batch told
+    it runs in the Blender program. Two
+    captures and a broken one: exit 2, the broken one reported, the jobs run in this
+    process (a note says so); run again, both finished captures are skipped."""
+    import importlib
+
+    cli = importlib.import_module(addon.__name__ + ".cli")
+    assert cli._handle is not None
+    addon_batch = importlib.import_module(addon.__name__ + ".core.batch")
+    monkeypatch.setattr(addon_batch, "in_blender", lambda: True)
+    cap, rig = small
+    root = tmp_path / "root"
+    for name in ("one", "two", "broken"):
+        shutil.copytree(cap, root / name)
+    (root / "broken" / "intrinsics.json").write_text("{ torn", encoding="utf-8")
+    out = tmp_path / "out"
+    argv = ["batch", str(root), "--out", str(out), "--rig", str(rig), "--jobs", "2"]
+    capsys.readouterr()
+    assert cli.execute(argv) == cli.EXIT_FRAMES_FAILED
+    text = capsys.readouterr()
+    assert "inside Blender the captures run one after another" in text.out + text.err
+    rows = _csv(out)
+    assert [rows[n]["status"] for n in ("one", "two")] == [addon_batch.DONE] * 2
+    assert rows["broken"]["status"] != "fitted" and "intrinsics.json" in rows["broken"]["why"]
+    assert all(int(rows[n]["fitted"]) == POSES for n in ("one", "two"))
+    assert cli.execute(argv) == cli.EXIT_FRAMES_FAILED
+    capsys.readouterr()
+    rows = _csv(out)
+    assert [rows[n]["status"] for n in ("one", "two")] == [addon_batch.SKIPPED] * 2
+    with pytest.raises(SystemExit) as exc:          # Blender turns this into the exit code
+        cli.execute(["batch", str(root)])           # --out is required
+    assert exc.value.code == cli.EXIT_STOPPED

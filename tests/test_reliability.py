@@ -164,17 +164,40 @@ def _all_frames(cap: Path, fn):
         Image.fromarray(fn(a)).save(p)
 
 
-def _kinect_as_opencv(d):
-    from depth_pose.core import skeleton as sk
-
-    d["joints"] = {k: [round(float(c), 6) for c in sk.opencv_to_kinect(np.asarray(v, float))]
-                   for k, v in d["joints"].items()}
+def _mislabel(d):
+    """The skeleton's numbers as they are, labelled with the other convention (the
+    synthetic tracker writes "kinect")."""
+    d["convention"] = {"kinect": "opencv", "opencv": "kinect"}[d.get("convention", "opencv")]
     return json.dumps(d)
+
+
+def _mislabel_all(cap: Path):
+    for p in _skeleton_files(cap):
+        p.write_text(_mislabel(json.loads(p.read_text())))
 
 
 def _behind(d):
     d["joints"] = {k: [v[0], v[1], -v[2]] for k, v in d["joints"].items()}
     return json.dumps(d)
+
+
+def _edit_json(path: Path, **changes):
+    data = json.loads(path.read_text())
+    data.update(changes)
+    path.write_text(json.dumps(data))
+
+
+#: rows kept by _cut_bottom: seed 11's subject stands with its hips near row 211 of 424,
+#: so its knees, ankles and feet fall below the cut (all three frames)
+CUT_ROWS = 250
+
+
+def _cut_bottom(cap: Path):
+    """The same camera with a smaller image: the bottom rows are cut off (an exact
+    out-of-view: same fx, fy, cx, cy), the tracker's skeletons left as they are."""
+    _edit_json(cap / "intrinsics.json", height=CUT_ROWS)
+    _all_frames(cap, lambda a: np.ascontiguousarray(a[:CUT_ROWS]))
+    shutil.rmtree(cap / "turntable")           # fitted with --rig: only the poses are cut
 
 
 #: (name, how the capture is broken: fn(capture) or None, extra fit arguments or a tag)
@@ -194,6 +217,14 @@ CASES = [
     ("other unit (all frames in 0.1 mm, intrinsics say mm)",
      lambda c: _all_frames(c, lambda a: np.minimum(a.astype(np.uint32) * 10, 65535)
                            .astype(np.uint16)), []),
+    ("other unit (frame 1 only, 0.1 mm)", lambda c: _write_png(
+        c / "poses" / "depth_0001.png", np.minimum(_depth(c).astype(np.uint32) * 10, 65535)
+        .astype(np.uint16)), []),
+    ("metres as integers (all frames, a float map saved to 16 bits)",
+     lambda c: _all_frames(c, lambda a: np.rint(a / 1000.0).astype(np.uint16)), []),
+    ("intrinsics say depth_scale 1 (m), frames hold mm",
+     lambda c: _edit_json(c / "intrinsics.json", depth_scale=1.0), []),
+    ("subject half out of view (bottom of the image cut)", _cut_bottom, []),
     ("truncated skeleton (frame 1)", lambda c: _edit_skeleton(c, '{"convention": "opencv", "jo'), []),
     ("NaN joint (frame 1)", lambda c: _edit_skeleton(c, lambda d: _set(d, [float("nan")] * 3)
                                                       .replace("NaN", "NaN")), []),
@@ -204,7 +235,8 @@ CASES = [
                                                  enumerate(d["joints"].values())}})), []),
     ("skeleton behind the camera (frame 1)", lambda c: _edit_skeleton(c, _behind), []),
     ("kinect-convention skeleton labelled opencv (frame 1)",
-     lambda c: _edit_skeleton(c, _kinect_as_opencv), []),
+     lambda c: _edit_skeleton(c, _mislabel), []),
+    ("every skeleton labelled with the other convention", _mislabel_all, []),
     ("existing OUT without --overwrite", None, ["nooverwrite"]),
     ("kill -9 then --resume", None, ["kill"]),
 ]
@@ -279,6 +311,26 @@ EXPECTED = {
     "inf joint (frame 1)": 0, "unknown joint names (frame 1)": 0,
     "existing OUT without --overwrite": 1,
     "skeleton behind the camera (frame 1)": 0,   # was a crash (NaN in results.json)
+    # a unit the intrinsics do not declare: one error for the capture, or the frame's own
+    "other unit (all frames in 0.1 mm, intrinsics say mm)": 1,
+    "other unit (frame 1 only, 0.1 mm)": 2,
+    "metres as integers (all frames, a float map saved to 16 bits)": 1,
+    "intrinsics say depth_scale 1 (m), frames hold mm": 1,
+    # read in the convention the depth and the floor agree with, with a note (was a 113 mm
+    # RMSE fit from a start upside down)
+    "kinect-convention skeleton labelled opencv (frame 1)": 0,
+    "every skeleton labelled with the other convention": 0,
+    "subject half out of view (bottom of the image cut)": 0,
+}
+
+#: what the one line of a refused capture, or the failed frame's error, must say
+SAYS = {
+    "other unit (all frames in 0.1 mm, intrinsics say mm)": ('"depth_scale": 0.0001', "0.1 mm"),
+    "other unit (frame 1 only, 0.1 mm)": ("depth_0001.png", "another unit", "0.1 mm"),
+    "metres as integers (all frames, a float map saved to 16 bits)": ("whole metres",
+                                                                       "nearer than"),
+    "intrinsics say depth_scale 1 (m), frames hold mm": ('"depth_scale": 0.001 in '
+                                                          "intrinsics.json", "farther than"),
 }
 
 
@@ -301,9 +353,13 @@ def test_bad_input(case, bad_setup, tmp_path, capsys):
     if code == 1:
         assert fate == "kept, unchanged"
         assert captured.err.count("\n") == 1 and captured.err.startswith("depth_pose: error: ")
+        for words in SAYS.get(case[0], ()):
+            assert words in captured.err, (words, captured.err)
     if code == 2:
         entries = json.loads((out / "results.json").read_text())["frames"]
         assert [("error" in e) for e in entries] == [False, True, False]
+        for words in SAYS.get(case[0], ()):
+            assert words in entries[1]["error"], (words, entries[1]["error"])
 
 
 # ---- the table (python tests/test_reliability.py) -----------------------------------------
@@ -469,3 +525,122 @@ def test_joints_behind_the_camera_are_dropped(tmp_path):
     p.write_text(json.dumps({"convention": "opencv", "joints": {"Head": [0.0, -0.7, -2.0]}}))
     with pytest.raises(DepthPoseError, match="behind the camera"):
         read_skeleton(p)
+
+
+# ---- a subject partly out of view, a skeleton in the other convention, another unit ------
+
+def _fit(argv):
+    from depth_pose import cli
+
+    return cli.main(argv + ["--no-scene", "--quiet"])
+
+
+@pytest.fixture(scope="session")
+def cut_fit(bad_setup, tmp_path_factory):
+    """The small capture with the bottom of every pose frame cut off (CUT_ROWS of 424
+    rows kept), fitted with the true rig: (results.json, intrinsics, truth)."""
+    from depth_pose.core import synth
+    from depth_pose.core.capture import read_intrinsics
+
+    cap, rig, _ = bad_setup
+    base = tmp_path_factory.mktemp("cut")
+    c = base / "cap"
+    shutil.copytree(cap, c)
+    _cut_bottom(c)
+    assert _fit(["fit", str(c), "--out", str(base / "out"), "--rig", str(rig)]) == 0
+    return (json.loads((base / "out" / "results.json").read_text()),
+            read_intrinsics(c / "intrinsics.json"), synth.read_truth(cap.with_name("cap.truth")))
+
+
+def test_a_subject_half_out_of_view_is_fitted_where_seen_and_says_what_is_unseen(cut_fit,
+                                                                               bad_setup):
+    """Every frame is fitted; its unseen joints are exactly those the truth puts outside
+    the image (knees, ankles, feet: 6 per frame); the seen joints stay on the truth
+    (measured: at most 16 mm, median 4 mm; the same frames seen whole: 2-7 mm); the note
+    names them. The whole view of the same frames has no unseen joint."""
+    from depth_pose.core import skeleton as sk
+
+    results, intr, truth = cut_fit
+    seen_errors = []
+    for f in results["frames"]:
+        assert "error" not in f, f["error"]
+        t = truth.pose_joints[f["frame"]]
+        uv = intr.project(t)
+        outside = {n for n, (u, v) in zip(sk.JOINT_NAMES, uv)
+                   if not (0 <= u < intr.width and 0 <= v < intr.height)}
+        assert len(outside) >= 6                      # the cut takes the legs below the hips
+        assert set(f["unseen_joints"]) == outside, (f["frame"], f["unseen_joints"], outside)
+        assert any("joints unseen" in n and "FootLeft" in n for n in f["notes"])
+        j = np.array([f["joints"][n] for n in sk.JOINT_NAMES])
+        seen = [k for k, n in enumerate(sk.JOINT_NAMES) if n not in outside]
+        seen_errors += list(np.linalg.norm(j[seen] - t[seen], axis=1) * 1000)
+    assert max(seen_errors) < 25 and np.median(seen_errors) < 8, seen_errors
+    whole = json.loads((bad_setup[2] / "results.json").read_text())["frames"]
+    assert [f["unseen_joints"] for f in whole] == [[], [], []]
+
+
+def test_a_skeleton_in_the_other_convention_is_read_in_the_right_one(bad_setup, tmp_path):
+    """Frame 1's skeleton labelled with the other convention (its numbers unchanged): the
+    entry says which convention to declare, and the fit is the straight run's (within
+    1 mm: it started from the same joints; read as declared it was 113 mm RMSE)."""
+    from depth_pose.core import skeleton as sk
+
+    cap, rig, earlier = bad_setup
+    c = tmp_path / "cap"
+    shutil.copytree(cap, c)
+    p = _skeleton_files(c)[1]
+    declared = json.loads(p.read_text())["convention"]
+    p.write_text(_mislabel(json.loads(p.read_text())))
+    assert _fit(["fit", str(c), "--out", str(tmp_path / "out"), "--rig", str(rig)]) == 0
+    got = json.loads((tmp_path / "out" / "results.json").read_text())["frames"][1]
+    want = json.loads((earlier / "results.json").read_text())["frames"][1]
+    assert any(f'set "convention": "{declared}"' in n and "head is below its feet" in n
+               for n in got["notes"]), got["notes"]
+    a = np.array([got["joints"][n] for n in sk.JOINT_NAMES])
+    b = np.array([want["joints"][n] for n in sk.JOINT_NAMES])
+    assert np.abs(a - b).max() < 1e-3 and got["rmse_m"] < 0.01
+
+
+def test_the_convention_check_leaves_right_skeletons_alone(bad_setup):
+    """Each synthetic frame's skeleton (both conventions occur) read as declared is kept;
+    read the other way it is flipped back, against the floor and the depth."""
+    from depth_pose import core  # noqa: F401
+    from depth_pose.core import checks
+    from depth_pose.core.capture import open_capture
+    from depth_pose.core.pipeline import pose_background
+
+    capture = open_capture(bad_setup[0])
+    background = pose_background(capture)
+    assert background.floor_plane is not None
+    for frame in capture.poses:
+        skel = capture.skeleton(frame)
+        depth = capture.depth(frame)
+        kept, note = checks.skeleton_convention(skel.joints, skel.convention, depth,
+                                                capture.intrinsics, background.floor_plane)
+        assert note is None and np.array_equal(kept, skel.joints, equal_nan=True)
+        wrong = skel.joints * np.array([-1.0, -1.0, 1.0])
+        other = "kinect" if skel.convention == "opencv" else "opencv"
+        back, note = checks.skeleton_convention(wrong, other, depth, capture.intrinsics,
+                                                background.floor_plane)
+        assert note and np.allclose(back, skel.joints, equal_nan=True)
+
+
+def test_depth_unit_on_a_real_frame():
+    """The real Kinect v1 frame (tests/data/five_people, millimetres) passes in its own
+    unit; stored as 0.1 mm, or read with a 0.1 mm or 1 m depth_scale, it is refused with
+    the unit that fits named."""
+    from PIL import Image
+
+    from depth_pose.core.checks import depth_unit_problem
+
+    raw = np.asarray(Image.open(ROOT / "tests/data/five_people/depth_mm.png")).astype(np.uint16)
+    assert depth_unit_problem(raw, 0.001) is None
+    tenth = np.minimum(raw.astype(np.uint32) * 10, 65535).astype(np.uint16)
+    assert "0.1 mm (depth_scale 0.0001)" in depth_unit_problem(tenth, 0.001)
+    assert "farther than" in depth_unit_problem(tenth, 0.001)
+    assert "millimetres (depth_scale 0.001)" in depth_unit_problem(raw, 0.0001)
+    assert "millimetres (depth_scale 0.001)" in depth_unit_problem(raw, 1.0)
+    # a no-reading marker filling much of the frame is not taken for its depth
+    marked = raw.copy()
+    marked[: raw.shape[0] // 3] = 65000
+    assert depth_unit_problem(marked, 0.001) is None
