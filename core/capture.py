@@ -153,6 +153,8 @@ def _check_sequence_unit(frames, intrinsics: Intrinsics, intr_path: Path) -> Non
     if not problems:
         return
     guess = likely_unit(float(np.median(medians)))
+    tried = "the only readable frame disagrees" if len(problems) == 1 else \
+        f"the first {len(problems)} readable frames all disagree"
     source = f"{intr_path} says" if intr_path.exists() else \
         "without intrinsics.json the capture is taken for"
     fix = (f"set \"depth_scale\": {guess[0]:g} in {intr_path.name}" if guess else
@@ -160,8 +162,7 @@ def _check_sequence_unit(frames, intrinsics: Intrinsics, intr_path: Path) -> Non
         f"{intrinsics.depth_scale:g} m"
     raise DepthPoseError(f"{problems[0][0].parent}: the depth frames are not in the capture's "
                          f"unit ({source} depth_scale {intrinsics.depth_scale:g} m per "
-                         f"value; the first {len(problems)} readable frames all disagree, "
-                         f"{problems[0][0].name}: {problems[0][1]}); {fix}")
+                         f"value; {tried}, {problems[0][0].name}: {problems[0][1]}); {fix}")
 
 
 def write_depth_png(path: Path, depth_m: np.ndarray, intrinsics: Intrinsics) -> None:

@@ -22,7 +22,7 @@ from depth_pose.core.results import read_mesh_ply
 
 FRAME_KEYS = {"frame", "depth", "joints", "init_joints", "rmse_init_m", "rmse_m", "iterations",
               "converged", "seconds"}
-OPTIONAL_KEYS = {"notes", "energies_m2"}          # results.FrameResult: what the user should know
+OPTIONAL_KEYS = {"notes", "energies_m2", "unseen_joints"}   # results.FrameResult: what the user should know
 CORRUPT, EMPTY = 4, 6               # pose frames broken in the second capture (not 0-2:
                                     # those also give the background planes)
 

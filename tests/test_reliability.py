@@ -246,7 +246,9 @@ def prepare(case, base: Path, cap: Path, rig: Path, earlier: Path):
     """(argv for fit, OUT): a broken copy of the capture, OUT holding an earlier run's
     results (copied from ``earlier``) and a user file, the fit command to run."""
     name, breaker, tags = case
-    work = base / name.split(" (")[0].replace(" ", "_").replace("-", "_")
+    import re
+
+    work = base / re.sub(r"[^A-Za-z0-9]+", "_", name).strip("_")
     c = work / "cap"
     shutil.copytree(cap, c)
     out = work / "out"
@@ -374,6 +376,30 @@ def _run(argv, env):
     return p.returncode, (errs or lines[-1:] or [""]), lines
 
 
+#: notes of a fitted frame worth showing in the table (what the user reads in results.json)
+_NOTE_WORDS = ("convention", "unseen", "tracker skeleton ignored", "lies mostly outside",
+               "tracker skeleton lacks")
+
+
+def _entry_detail(out: Path, code: int) -> list[str]:
+    """What results.json tells the user about the broken frame: a failed frame's error, or
+    the note of frame 1 (or of any frame) about its skeleton or unseen joints."""
+    try:
+        frames = json.loads((out / "results.json").read_text())["frames"]
+    except (OSError, ValueError, KeyError):
+        return []
+    if code == 2:
+        return [f"results.json frame {f['frame']}: \"error\": {f['error']}"
+                for f in frames if "error" in f][:1]
+    if code == 0:
+        for w in _NOTE_WORDS:
+            for f in sorted(frames, key=lambda f: f["frame"] != 1):
+                for n in f.get("notes", []):
+                    if w in n:
+                        return [f"results.json frame {f['frame']} note: {n}"]
+    return []
+
+
 def print_table() -> None:
     import os
     import signal
@@ -430,6 +456,7 @@ def print_table() -> None:
         else:
             code, shown, _ = _run(argv, env)
             fate = outcome(before, out)
+            shown = shown[:1] + _entry_detail(out, code)
         line = " / ".join(s.replace(str(base), "…").replace("|", "\\|") for s in shown[:2])
         print(f"| {case[0]} | `{line}` | {code} | {fate} |", flush=True)
     shutil.rmtree(base, ignore_errors=True)
