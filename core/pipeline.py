@@ -119,6 +119,14 @@ def run_pipeline(capture_dir: Path, out_dir: Path, settings: PipelineSettings = 
 def _report(capture, rig, fits, background, messages, t0) -> "PipelineReport":
     rmses = fits.fitted_rmse()        # fits: a FitTrack (compact; indexing gives poses)
     rmse = float(np.mean(rmses)) if len(rmses) else float("nan")
+    unseen = fits.unseen_counts()
+    if unseen:
+        most = sorted(unseen.items(), key=lambda kv: (-kv[1], sk.JOINT_INDEX[kv[0]]))
+        messages.append(f"{fits.frames_with_unseen()} of {len(rmses)} fitted frames have "
+                        "joints unseen (outside the image, or no data on their body parts; "
+                        "they follow the rig, not the data): " + ", ".join(
+                            f"{name} in {c}" for name, c in most) + "; each frame's "
+                        "unseen_joints in results.json")
     return PipelineReport(frames=len(capture.poses), fitted=len(rmses),
                           failed=len(capture.poses) - len(rmses), mean_rmse=rmse,
                           seconds=time.perf_counter() - t0, messages=tuple(messages),
@@ -294,6 +302,7 @@ def fit_sequence(capture: Capture, rig, background, settings: PipelineSettings,
         if done and frame.index in done and settings.smooth <= 0:
             previous = _stored_fit(done[frame.index], state.poses[frame.index])
             fits.append(previous)
+            fits.set_unseen(-1, done[frame.index].unseen_joints)
             if results is not None and settings.write_completed and not \
                     (results.root / "completed" / f"frame_{frame.index:04d}.ply").is_file():
                 results.write_completed(frame.index, completed_body(rig, previous), rig.faces)
@@ -345,6 +354,7 @@ def fit_sequence(capture: Capture, rig, background, settings: PipelineSettings,
                          f"on the body parts meeting there): {', '.join(unseen)}")
         seconds = time.perf_counter() - t0
         fits.append(result)
+        fits.set_unseen(-1, unseen)
         previous = result
         prior_centre = cleaned.centroid
         if settings.smooth > 0:
@@ -393,10 +403,8 @@ def _smooth_sequence(model, capture, fits, frame_data, records, settings, result
 
     rest = model.rig.rest_joints
     fps = float(getattr(capture.intrinsics, "fps", 30.0) or 30.0)
+    out = fits.copy()                  # the FitTrack to return (unseen joints kept)
     fits = list(fits)
-    out = FitTrack(len(fits))
-    for f in fits:
-        out.append(f)
     runs, run = [], []
     for k, f in enumerate(fits + [None]):
         if f is not None:

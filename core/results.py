@@ -171,7 +171,7 @@ class FittedPose:
 class FitTrack:
     """The fitted motion of a sequence as compact arrays, one slot per pose frame (None:
     not fitted): local rotations (n, 18, 3, 3), root translations (n, 3), joints
-    (n, 18, 3) m, RMSEs (n,) m. 1.7 kB a frame (a FrameFit with its start, energies
+    (n, 18, 3) m, RMSEs (n,) m, unseen joints (n,) bits. 1.7 kB a frame (a FrameFit with its start, energies
     and notes, kept per frame before, was ~16 kB). Indexing gives a FittedPose or None;
     ``append`` takes a FrameFit, a FittedPose or None."""
 
@@ -182,10 +182,11 @@ class FitTrack:
         self._joints = np.empty((n, sk.NUM_JOINTS, 3))
         self._rmse = np.empty((n, 2))
         self._ok = np.zeros(n, bool)
+        self._unseen = np.zeros(n, np.uint32)      # bit j: joint j unseen
         self._n = 0
 
     def _grow(self) -> None:
-        for name in ("_rot", "_root", "_joints", "_rmse", "_ok"):
+        for name in ("_rot", "_root", "_joints", "_rmse", "_ok", "_unseen"):
             a = getattr(self, name)
             b = np.zeros((2 * len(a),) + a.shape[1:], a.dtype)
             b[:len(a)] = a
@@ -222,13 +223,36 @@ class FitTrack:
     def __iter__(self):
         return (self[k] for k in range(self._n))
 
+    def copy(self) -> "FitTrack":
+        out = FitTrack.__new__(FitTrack)
+        for name in ("_rot", "_root", "_joints", "_rmse", "_ok", "_unseen"):
+            setattr(out, name, getattr(self, name)[:max(self._n, 1)].copy())
+        out._n = self._n
+        return out
+
+    def set_unseen(self, k: int, names) -> None:
+        """Record frame slot k's unseen joints (names of sk.JOINT_NAMES)."""
+        bits = 0
+        for name in names or ():
+            bits |= 1 << sk.JOINT_INDEX[name]
+        self._unseen[range(self._n)[k]] = bits
+
+    def unseen_counts(self) -> dict[str, int]:
+        """Joint name -> number of fitted frames where it was unseen (only those > 0)."""
+        bits = self._unseen[:self._n][self._ok[:self._n]]
+        counts = {name: int(((bits >> j) & 1).sum()) for j, name in enumerate(sk.JOINT_NAMES)}
+        return {name: c for name, c in counts.items() if c}
+
+    def frames_with_unseen(self) -> int:
+        return int((self._unseen[:self._n][self._ok[:self._n]] != 0).sum())
+
     def fitted_rmse(self) -> np.ndarray:
         """(m,) RMSE (m) of the fitted frames, in order."""
         return self._rmse[:self._n][self._ok[:self._n], 0].copy()
 
     def nbytes(self) -> int:
         return sum(getattr(self, n)[:self._n].nbytes
-                   for n in ("_rot", "_root", "_joints", "_rmse", "_ok"))
+                   for n in ("_rot", "_root", "_joints", "_rmse", "_ok", "_unseen"))
 
 
 class ResultsFolder:

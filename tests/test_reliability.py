@@ -565,7 +565,7 @@ def _fit(argv):
 @pytest.fixture(scope="session")
 def cut_fit(bad_setup, tmp_path_factory):
     """The small capture with the bottom of every pose frame cut off (CUT_ROWS of 424
-    rows kept), fitted with the true rig: (results.json, intrinsics, truth)."""
+    rows kept), fitted with the true rig: (results.json, intrinsics, truth, the report)."""
     from depth_pose.core import synth
     from depth_pose.core.capture import read_intrinsics
 
@@ -574,9 +574,13 @@ def cut_fit(bad_setup, tmp_path_factory):
     c = base / "cap"
     shutil.copytree(cap, c)
     _cut_bottom(c)
-    assert _fit(["fit", str(c), "--out", str(base / "out"), "--rig", str(rig)]) == 0
+    from depth_pose.core.pipeline import run_pipeline
+
+    report = run_pipeline(c, base / "out", rig_dir=rig)
+    assert report.failed == 0
     return (json.loads((base / "out" / "results.json").read_text()),
-            read_intrinsics(c / "intrinsics.json"), synth.read_truth(cap.with_name("cap.truth")))
+            read_intrinsics(c / "intrinsics.json"), synth.read_truth(cap.with_name("cap.truth")),
+            report)
 
 
 def test_a_subject_half_out_of_view_is_fitted_where_seen_and_says_what_is_unseen(cut_fit,
@@ -587,7 +591,10 @@ def test_a_subject_half_out_of_view_is_fitted_where_seen_and_says_what_is_unseen
     names them. The whole view of the same frames has no unseen joint."""
     from depth_pose.core import skeleton as sk
 
-    results, intr, truth = cut_fit
+    results, intr, truth, report = cut_fit
+    assert any(m.startswith("3 of 3 fitted frames have joints unseen") and "FootRight in 3" in m
+               for m in report.messages), report.messages
+    assert report.fits.unseen_counts()["AnkleLeft"] == 3
     seen_errors = []
     for f in results["frames"]:
         assert "error" not in f, f["error"]

@@ -81,3 +81,52 @@ def test_bad_mesh_and_results_files(tmp_path):
     (tmp_path / "results.json").write_text('{"frames": [{"depth": 1}]}')
     with pytest.raises(DepthPoseError, match="not a Depth Pose results file"):
         res.read_results(tmp_path)
+
+
+def test_entries_are_written_not_held(tmp_path):
+    """results.json and fit_state.json rewritten per frame keep no entry in memory (each
+    entry's place in the file only): appended, replaced out of order and dropped entries
+    read back exactly, and a reopened folder continues the file."""
+    out = res.ResultsFolder(tmp_path / "out")
+    v, f = _mesh()
+    out.set_model(v, f, np.zeros((18, 3)))
+    state = res.FitState(tmp_path / "out", {"solver": "articulated"})
+    state.write()
+    rng = np.random.default_rng(3)
+    poses = {}
+    for i in range(12):
+        out.add_frame(_frame(i))
+        poses[i] = sk.Pose(np.tile(np.eye(3), (18, 1, 1)), rng.normal(size=3))
+        state.add(i, poses[i])
+        assert not out._entries.pending and not state._entries.pending
+    assert out.results.frames == () and state.poses == {}
+    out.add_frame(_frame(4, error="poses/depth_0004.png: replaced"))
+    state.add(4, None)                                  # a frame that failed has no pose
+    back = res.read_results(tmp_path / "out")
+    assert [fr.frame for fr in back.frames] == list(range(12))
+    assert back.frames[4].error.endswith("replaced") and back.frames[4].joints is None
+    for i in (0, 5, 11):
+        assert np.abs(back.frames[i].joints - _frame(i).joints).max() <= 5e-7
+    read = res.FitState.read(tmp_path / "out")
+    assert sorted(read.poses) == [i for i in range(12) if i != 4]
+    assert np.allclose(read.poses[7].root_translation, poses[7].root_translation, atol=1e-12)
+    again = res.ResultsFolder.reopen(tmp_path / "out")
+    again.add_frame(_frame(12))
+    assert [fr.frame for fr in again.frames()] == list(range(13))
+    assert json.loads((tmp_path / "out" / "results.json").read_text())["model"]["vertices"] == 50
+    assert not list((tmp_path / "out").glob(".*tmp*"))
+
+
+def test_fit_track_is_compact():
+    from depth_pose.core.fit import FrameFit
+
+    track = res.FitTrack(2)
+    pose = sk.Pose(np.tile(np.eye(3), (18, 1, 1)), np.array([0.1, 0.2, 2.0]))
+    fit = FrameFit(pose=pose, joints=np.ones((18, 3)), init_pose=pose, init_joints=np.ones((18, 3)),
+                   energies=(4e-4, 1e-4), iterations=3, converged=True, seconds=0.1)
+    for k in range(900):
+        track.append(None if k % 7 == 3 else fit)
+    assert len(track) == 900 and track[3] is None and track[-1] is None and track[-2].rmse == pytest.approx(0.01)
+    assert np.array_equal(track[5].pose.root_translation, pose.root_translation)
+    assert track.nbytes() / 900 < 1800                 # bytes a frame
+    assert len(track.fitted_rmse()) == sum(1 for f in track if f is not None)
