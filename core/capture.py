@@ -126,18 +126,22 @@ def _check_unit(path: Path, raw: np.ndarray, intrinsics: Intrinsics) -> None:
                              "(the other frames read as they should)")
 
 
-#: Frames per sequence whose unit open_capture checks: when every one of them is in
-#: another unit than depth_scale, the capture (not each frame) is refused.
+#: Frames per sequence whose unit open_capture checks (first, middle, last): when every
+#: readable one is in another unit than depth_scale, the capture (not each frame) is
+#: refused; when only some frames are, each of those is its own error entry.
 UNIT_SAMPLE_FRAMES = 3
 
 
 def _check_sequence_unit(frames, intrinsics: Intrinsics, intr_path: Path) -> None:
-    """Refuse a sequence whose first readable frames all hold another unit than
-    depth_scale: one error for the capture, naming intrinsics.json and the fix."""
+    """Refuse a sequence whose sampled frames (first, middle, last) all hold another unit
+    than depth_scale: one error for the capture, naming intrinsics.json and the fix."""
     from .checks import depth_unit_problem, likely_unit
 
+    if not frames:
+        return
+    picks = sorted(set(np.linspace(0, len(frames) - 1, UNIT_SAMPLE_FRAMES).round().astype(int)))
     problems, medians = [], []
-    for frame in frames:
+    for frame in (frames[i] for i in picks):
         try:
             raw = _read_png_uint16(frame.depth, intrinsics)
         except DepthPoseError:
@@ -148,13 +152,11 @@ def _check_sequence_unit(frames, intrinsics: Intrinsics, intr_path: Path) -> Non
         if problem is not None:
             problems.append((frame.depth, problem))
             medians.append(float(np.median(raw[raw > 0])))
-        if len(problems) == UNIT_SAMPLE_FRAMES:
-            break
     if not problems:
         return
     guess = likely_unit(float(np.median(medians)))
-    tried = "the only readable frame disagrees" if len(problems) == 1 else \
-        f"the first {len(problems)} readable frames all disagree"
+    tried = f"{problems[0][0].name}, the frame tried, disagrees" if len(problems) == 1 else \
+        f"the frames tried ({', '.join(p.name for p, _ in problems)}) all disagree"
     source = f"{intr_path} says" if intr_path.exists() else \
         "without intrinsics.json the capture is taken for"
     fix = (f"set \"depth_scale\": {guess[0]:g} in {intr_path.name}" if guess else
@@ -162,7 +164,7 @@ def _check_sequence_unit(frames, intrinsics: Intrinsics, intr_path: Path) -> Non
         f"{intrinsics.depth_scale:g} m"
     raise DepthPoseError(f"{problems[0][0].parent}: the depth frames are not in the capture's "
                          f"unit ({source} depth_scale {intrinsics.depth_scale:g} m per "
-                         f"value; {tried}, {problems[0][0].name}: {problems[0][1]}); {fix}")
+                         f"value; {tried}; {problems[0][0].name}: {problems[0][1]}); {fix}")
 
 
 def write_depth_png(path: Path, depth_m: np.ndarray, intrinsics: Intrinsics) -> None:
