@@ -11,7 +11,8 @@ fit called unseen (recall), joints called unseen that the truth puts inside (and
 occluded body parts, or false calls), and the error of seen and unseen joints (mm).
 Nothing here is calibrated: the rule has no constant fitted to data (SEEN_RMSE_FACTOR is
 a residual multiple). ``--bodies`` defaults to two held-out test bodies and two library
-bodies. Run: PYTHONPATH=<src> python bench/bench_unseen.py [--library DIR]
+bodies; ``--all``: the 8 library bodies. Run: PYTHONPATH=<src> python
+bench/bench_unseen.py [--library DIR] [--all]
 """
 from __future__ import annotations
 
@@ -55,10 +56,13 @@ def main() -> None:
 
     ap = argparse.ArgumentParser()
     ap.add_argument("--library", type=Path, default=Path("/work/shared/bodies"))
+    ap.add_argument("--all", action="store_true", help="every body of --library")
     ap.add_argument("--bodies", nargs="*", default=[
         str(HERE / "tests/data/bodies/dev_teen.npz"), str(HERE / "tests/data/bodies/dev_m_elder.npz"),
         "dev_f_petite", "dev_m_tall_athletic"])
     args = ap.parse_args()
+    if args.all:
+        args.bodies = sorted(p.stem for p in args.library.glob("*.npz"))
     base = Path(tempfile.mkdtemp(prefix="bench_unseen_"))
     rows = []
     for b in args.bodies:
@@ -88,6 +92,23 @@ def main() -> None:
                 j = np.array([f["joints"][n] for n in sk.JOINT_NAMES])
                 err = np.linalg.norm(j - t, axis=1) * 1000
                 rows.append((path.stem, cond, f["frame"], (outside, called, err)))
+    groups = [("all bodies", lambda b: True)]
+    if any(b in HELD_OUT for b, *_ in rows) and any(b not in HELD_OUT for b, *_ in rows):
+        groups += [("held-out test bodies", lambda b: b in HELD_OUT),
+                   ("library bodies", lambda b: b not in HELD_OUT)]
+    for title, keep in groups:
+        print(f"\n{title}: {', '.join(sorted({b for b, *_ in rows if keep(b)}))}")
+        _table([r for r in rows if keep(r[0])])
+    shutil.rmtree(base, ignore_errors=True)
+
+
+#: the two library bodies copied into tests/data/bodies (held out of all calibration)
+HELD_OUT = ("dev_teen", "dev_m_elder")
+
+
+def _table(rows) -> None:
+    from depth_pose.core import skeleton as sk
+
     print("| condition | frames (failed) | truly out of view | called unseen of those | "
           "called unseen, truly in view | seen joints' error mm (median / 95%) | "
           "unseen joints' error mm (median) |")
@@ -106,7 +127,6 @@ def main() -> None:
               f"{np.median(unseen_err) if len(unseen_err) else float('nan'):.0f} |")
         if extra:
             print("  in view but called unseen:", ", ".join(f"{b}#{k} {n}" for b, k, n in extra[:12]))
-    shutil.rmtree(base, ignore_errors=True)
 
 
 if __name__ == "__main__":

@@ -207,7 +207,8 @@ SEEN_RMSE_FACTOR = 3.0
 def body_parts(weights) -> np.ndarray:
     """(V,) int: the joint whose bone moves each vertex most (its largest LBS weight);
     weights (V, 18) sparse or dense."""
-    return np.asarray(weights.argmax(axis=1)).ravel().astype(np.int64)
+    dense = weights.toarray() if hasattr(weights, "toarray") else np.asarray(weights)
+    return np.argmax(dense, axis=1).astype(np.int64)     # (V, 18): a few MB at most
 
 
 def seen_tolerance(rmse_m: float, depth_m: float, intrinsics) -> float:
