@@ -33,7 +33,7 @@ give 1.06 mm on dev_m_lanky (rigid fusion 3.48): the fits are the limit. No bpy.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 
 import numpy as np
 from scipy.spatial import cKDTree

@@ -37,6 +37,7 @@ from scipy.sparse.csgraph import connected_components
 
 from .capture import Intrinsics
 from .depth_noise import DepthNoise, default_noise, estimate_noise
+from .skeleton import skeleton_up
 from .errors import DepthPoseError
 
 
@@ -287,24 +288,6 @@ def range_cut(depth: np.ndarray, intrinsics: Intrinsics, settings: CleanSettings
     lo = intrinsics.depth_min if settings.depth_min is None else settings.depth_min
     hi = intrinsics.depth_max if settings.depth_max is None else settings.depth_max
     return np.isfinite(depth) & (depth >= lo) & (depth <= hi)
-
-
-def skeleton_up(skeleton) -> np.ndarray | None:
-    """(3,) unit "up" of a standing tracker skeleton (18, 3) m (ankles or hips to head
-    and shoulders), or None when too few joints are tracked."""
-    from .skeleton import JOINT_INDEX as J
-
-    if skeleton is None:
-        return None
-    s = np.asarray(skeleton, dtype=np.float64)
-    top = [s[J[n]] for n in ("Head", "ShoulderCenter") if np.isfinite(s[J[n]]).all()]
-    low = [s[J[n]] for n in ("AnkleLeft", "AnkleRight") if np.isfinite(s[J[n]]).all()] or \
-        [s[J[n]] for n in ("HipLeft", "HipRight", "HipCenter") if np.isfinite(s[J[n]]).all()]
-    if not top or not low:
-        return None
-    v = np.mean(top, axis=0) - np.mean(low, axis=0)
-    n = np.linalg.norm(v)
-    return v / n if n > 0.2 else None
 
 
 def fit_background(depths, intrinsics: Intrinsics, settings: CleanSettings = CleanSettings(),

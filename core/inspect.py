@@ -25,9 +25,10 @@ from . import draw
 from .capture import Capture, Intrinsics, open_capture
 from .clean import (Background, CleanFrame, CleanSettings, NoPersonError, back_project_grid,
                     clean_frame, fit_background, is_plausible_person, noise_of, person_candidates,
-                    plane_band, range_cut, skeleton_up)
+                    plane_band, range_cut)
 from .errors import DepthPoseError
 from .progress import Progress
+from .skeleton import skeleton_up
 
 
 @dataclass(frozen=True, eq=False)

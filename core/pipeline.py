@@ -30,7 +30,7 @@ from .capture import Capture, FrameFiles, open_capture
 from .errors import Cancelled, DepthPoseError
 from .fit import FitModel, FitSettings, FrameFit, voxel_sample
 from .progress import Progress, step, sub_progress
-from .results import FitState, FrameResult, ResultsFolder
+from .results import FitState, FitTrack, FrameResult, ResultsFolder
 
 __all__ = ["Cancelled", "PipelineSettings", "PipelineReport", "RigBuild", "reconstruct",
            "capture_floor", "standard_pose_tracker", "make_rig", "make_rig_from_mesh",
@@ -62,13 +62,14 @@ LOAD_RIG_SHARE = 0.05
 class PipelineReport:
     """What fitting pose frames did (``fit_poses``, ``run_pipeline``).
 
-    frames: the capture's frame numbers fitted, in order; fits: one FrameFit, or None
-    (failed), per entry of ``frames``; floor_plane (4,) camera space (n . x + d = 0,
+    frames: the capture's frame numbers fitted, in order; fits: a core.results.FitTrack,
+    one FittedPose (pose, joints, rmse, rmse_init) or None (failed) per entry of
+    ``frames``; floor_plane (4,) camera space (n . x + d = 0,
     n up) or None; out_dir: the results folder written (or None); seconds: the whole
     call; messages: for the user; rig: the rig fitted."""
 
     frames: tuple[int, ...]
-    fits: tuple
+    fits: object
     floor_plane: np.ndarray | None = None
     out_dir: Path | None = None
     seconds: float = 0.0
@@ -222,10 +223,23 @@ def fit_poses(capture_dir: Path | Capture, rig, settings: PipelineSettings | Non
     background = pose_background(capture, messages)
     fits = fit_sequence(replace(capture, poses=chosen), rig, background, settings, results,
                         progress=progress, state=state, done=done)
-    return PipelineReport(frames=tuple(f.index for f in chosen), fits=tuple(fits),
+    messages += _unseen_summary(fits)
+    return PipelineReport(frames=tuple(f.index for f in chosen), fits=fits,
                           floor_plane=background.floor_plane,
                           out_dir=None if results is None else Path(results.root),
                           seconds=time.perf_counter() - t0, messages=tuple(messages), rig=rig)
+
+
+def _unseen_summary(fits: FitTrack) -> list[str]:
+    """The run's message on joints unseen in any fitted frame (none: [])."""
+    unseen = fits.unseen_counts()
+    if not unseen:
+        return []
+    most = sorted(unseen.items(), key=lambda kv: (-kv[1], sk.JOINT_INDEX[kv[0]]))
+    return [f"{fits.frames_with_unseen()} of {len(fits.fitted_rmse())} fitted frames have "
+            "joints unseen (outside the image, or no data on their body parts; they follow "
+            "the rig, not the data): " + ", ".join(f"{name} in {c}" for name, c in most)
+            + "; each frame's unseen_joints in results.json"]
 
 
 # ---- all three in a row ------------------------------------------------------------------
@@ -317,7 +331,7 @@ def _resume(capture_dir, out_dir, settings, progress, messages) -> PipelineRepor
     capture = open_capture(capture_dir, require_turntable=False, check_headers="any")
     rig = read_rig_folder(out_dir, weights=settings.weights).rig   # the run's own, as it is
     results = ResultsFolder.reopen(out_dir)
-    done = {f.frame: f for f in results.results.frames
+    done = {f.frame: f for f in results.frames()
             if f.error is None and f.joints is not None and f.frame in state.poses}
     messages.append(f"resumed {out_dir}: {len(done)} of {len(capture.poses)} frames were "
                     "fitted already")
@@ -370,7 +384,8 @@ def pose_background(capture: Capture, messages: list[str] | None = None, count: 
     (static camera), from the first ``count`` pose frames that can be read (unreadable
     ones are skipped: their own entries report the problem later); the first tracker
     skeleton's vertical, if any, tells the floor."""
-    from .clean import NO_BACKGROUND, fit_background, skeleton_up
+    from .clean import NO_BACKGROUND, fit_background
+    from .skeleton import skeleton_up
 
     depths = []
     up = None                       # the tracker's vertical finds the floor in any tilt
@@ -382,7 +397,7 @@ def pose_background(capture: Capture, messages: list[str] | None = None, count: 
         if (depth > 0).any():
             depths.append(depth)
             if up is None:
-                up = skeleton_up(_frame_tracker(capture, frame)[0])
+                up = skeleton_up(_frame_tracker(capture, frame, depth)[0])
         if len(depths) == count:
             break
     if not depths:
@@ -405,14 +420,19 @@ def fit_sequence(capture: Capture, rig, background, settings: PipelineSettings,
     and warm-start the next frame as they did. With ``settings.smooth`` > 0 (a cut-off in
     Hz) the fitted motion is then cleaned (core.temporal.clean_motion, guarded by the
     data: _smooth_sequence) and the entries rewritten.
-    Returns one FrameFit (or None) per frame.
+    Returns a FitTrack: one FittedPose (pose, joints, rmse) or None per frame, as compact
+    arrays; nothing else is kept per frame (with --smooth: each frame's data sample).
     """
+    from .checks import body_parts, seen_tolerance, unseen_joints
     from .sequence import LostFrames, frames_per_second
     from .track import fit_depth_frame
 
     model = FitModel(rig, settings.fit)
-    fits: list[FrameFit | None] = []
+    parts = body_parts(rig.weights)
+    fits = FitTrack(len(capture.poses))        # compact: nothing else is kept per frame
     frame_data: dict[int, np.ndarray] = {}     # data samples (K, 3), for re-scoring smoothed poses
+    # each frame's entry, only with --smooth or --feet (they rewrite entries at the end)
+    keep_records = settings.smooth > 0 or settings.feet
     records: dict[int, FrameResult] = {}
     previous = None
     n = len(capture.poses)
@@ -429,14 +449,17 @@ def fit_sequence(capture: Capture, rig, background, settings: PipelineSettings,
         if done and frame.index in done and settings.smooth <= 0:
             previous = _stored_fit(done[frame.index], state.poses[frame.index])
             fits.append(previous)
-            records[k] = done[frame.index]
+            if keep_records:
+                records[k] = done[frame.index]
+            fits.set_unseen(-1, done[frame.index].unseen_joints)
             if results is not None and settings.write_completed and not \
                     (results.root / "completed" / f"frame_{frame.index:04d}.ply").is_file():
                 results.write_completed(frame.index, completed_body(rig, previous), rig.faces)
             continue
         try:
             depth = capture.depth(frame)
-            tracker_joints, tracker_note = _frame_tracker(capture, frame)
+            tracker_joints, tracker_note = _frame_tracker(capture, frame, depth,
+                                                          background.floor_plane)
             tracked = fit_depth_frame(model, depth, capture.intrinsics, background, tracker_joints,
                                       previous, settings.fit, name=depth_rel)
             cleaned, start, result = tracked.cleaned, tracked.start, tracked.fit
@@ -471,24 +494,35 @@ def fit_sequence(capture: Capture, rig, background, settings: PipelineSettings,
             notes.append(recovered)
         if result.energies[-1] >= result.energies[0]:    # E(b), the objective it guards
             notes.append("the fit did not improve on its start: the start is kept")
+        posed = completed_body(rig, result)
+        unseen = unseen_joints(posed, parts, result.joints, cleaned.depth, capture.intrinsics,
+                               seen_tolerance(result.rmse, float(np.median(posed[:, 2])),
+                                              capture.intrinsics))
+        if unseen:
+            notes.append(f"{len(unseen)} of 18 joints unseen (outside the image, or no data "
+                         f"on the body parts meeting there): {', '.join(unseen)}")
         seconds = time.perf_counter() - t0
         fits.append(result)
+        fits.set_unseen(-1, unseen)
         previous = result
         if settings.smooth > 0:
             # what re-scoring needs: the fit's data sample (the depth is read again from
             # disk then), so a long sequence does not hold every frame's image and points
             frame_data[k] = cleaned.points[voxel_sample(cleaned.points, settings.fit.data_spacing)]
-        records[k] = FrameResult(
+        record = FrameResult(
             frame=frame.index, depth=depth_rel, joints=result.joints,
             init_joints=result.init_joints, rmse_init_m=result.rmse_init, rmse_m=result.rmse,
             iterations=result.iterations, converged=result.converged, seconds=seconds,
-            notes=tuple(notes), energies_m2=tuple(result.energies))
+            notes=tuple(notes), energies_m2=tuple(result.energies),
+            unseen_joints=tuple(unseen))
+        if keep_records:
+            records[k] = record
         if state is not None:
             state.add(frame.index, result.pose)
         if results is not None:
-            results.add_frame(records[k])
+            results.add_frame(record)
             if settings.write_completed:
-                results.write_completed(frame.index, completed_body(rig, result), rig.faces)
+                results.write_completed(frame.index, posed, rig.faces)
     if settings.smooth > 0 and settings.fit.solver == "articulated":
         fits = _smooth_sequence(model, capture, fits, frame_data, records, settings, results)
     if settings.feet:
@@ -521,7 +555,8 @@ def _smooth_sequence(model, capture, fits, frame_data, records, settings, result
 
     rest = model.rig.rest_joints
     fps = float(getattr(capture.intrinsics, "fps", 30.0) or 30.0)
-    out = list(fits)
+    out = fits.copy()                  # the FitTrack to return (unseen joints kept)
+    fits = list(fits)
     runs, run = [], []
     for k, f in enumerate(fits + [None]):
         if f is not None:
@@ -580,7 +615,8 @@ def _plant_feet(rig, capture, fits, records, background, settings, results):
     fps = float(getattr(capture.intrinsics, "fps", 30.0) or 30.0)
     res = plant_feet([f.pose if f is not None else None for f in fits], rig.rest_joints,
                      rig.rest_vertices, rig.weights, background.floor_plane, fps)
-    out = list(fits)
+    out = fits.copy()                  # the FitTrack to return (unseen joints kept)
+    fits = list(fits)
     for k, (f, pose) in enumerate(zip(fits, res.poses)):
         if f is None or k not in records:
             continue
@@ -634,8 +670,11 @@ def completed_body(rig, result: FrameFit) -> np.ndarray:
     return rig.posed_vertices(result.pose)
 
 
-def _frame_tracker(capture: Capture, frame: FrameFiles) -> tuple[np.ndarray | None, str | None]:
-    """The frame's tracker joints (18, 3) m (NaN = absent) or None, and a note."""
+def _frame_tracker(capture: Capture, frame: FrameFiles, depth: np.ndarray | None = None,
+                   floor_plane=None) -> tuple[np.ndarray | None, str | None]:
+    """The frame's tracker joints (18, 3) m (NaN = absent) or None, and a note. With the
+    frame's depth (H, W) m (and floor plane), a skeleton in the other camera convention
+    than it declares is read in the right one, with a note (core.checks)."""
     if frame.skeleton is None:
         return None, None
     try:
@@ -643,5 +682,12 @@ def _frame_tracker(capture: Capture, frame: FrameFiles) -> tuple[np.ndarray | No
     except DepthPoseError as exc:
         return None, f"tracker skeleton ignored: {exc}"
     missing = int((~skel.valid).sum())
-    note = f"tracker skeleton lacks {missing} of 18 joints" if missing else None
-    return skel.joints, note
+    notes = [f"tracker skeleton lacks {missing} of 18 joints"] if missing else []
+    joints = skel.joints
+    if depth is not None:
+        from .checks import skeleton_convention
+
+        joints, flip = skeleton_convention(joints, skel.convention, depth, capture.intrinsics,
+                                           floor_plane, name=capture.relative(frame.skeleton))
+        notes += [flip] if flip else []
+    return joints, "; ".join(notes) or None

@@ -37,10 +37,11 @@ import numpy as np
 from .canonical import CanonicalResult, CanonicalSettings, TurntableView, fuse_in_rest_pose
 from .capture import Capture, Intrinsics
 from .clean import (Background, CleanFrame, CleanSettings, NoPersonError, clean_frame,
-                    curvature_sample, fit_background, skeleton_up)
+                    curvature_sample, fit_background)
 from .errors import Cancelled, DepthPoseError
 from .geometry import chamfer_distance, finish_mesh, largest_component, mesh_checks, repair_closed
 from .progress import Progress
+from .skeleton import skeleton_up
 
 # ---- fixed constants of the registration, fusion and closing (the tunable ones are
 # ReconstructSettings). Named here so each says why it has its value; none was re-fitted.

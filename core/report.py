@@ -489,7 +489,7 @@ def body_views(vertices: np.ndarray | None, faces: np.ndarray | None, data: np.n
 
 
 def _skeleton_up(joints: np.ndarray | None) -> np.ndarray:
-    from .clean import skeleton_up
+    from .skeleton import skeleton_up
     u = skeleton_up(joints) if joints is not None else None
     return np.array([0.0, -1.0, 0.0]) if u is None else u
 

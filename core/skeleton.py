@@ -216,3 +216,20 @@ def skinning_transforms(rest_joints: np.ndarray, pose: Pose) -> tuple[np.ndarray
     joints, world = forward_kinematics(rest_joints, pose)
     translations = joints - np.einsum("jab,jb->ja", world, np.asarray(rest_joints, float))
     return world, translations
+
+
+def skeleton_up(skeleton) -> np.ndarray | None:
+    """(3,) unit "up" of a standing tracker skeleton (18, 3) m (ankles or hips to head
+    and shoulders), or None when too few joints are tracked."""
+    J = JOINT_INDEX
+    if skeleton is None:
+        return None
+    s = np.asarray(skeleton, dtype=np.float64)
+    top = [s[J[n]] for n in ("Head", "ShoulderCenter") if np.isfinite(s[J[n]]).all()]
+    low = [s[J[n]] for n in ("AnkleLeft", "AnkleRight") if np.isfinite(s[J[n]]).all()] or \
+        [s[J[n]] for n in ("HipLeft", "HipRight", "HipCenter") if np.isfinite(s[J[n]]).all()]
+    if not top or not low:
+        return None
+    v = np.mean(top, axis=0) - np.mean(low, axis=0)
+    n = np.linalg.norm(v)
+    return v / n if n > 0.2 else None

@@ -23,7 +23,7 @@ from depth_pose.core.results import read_mesh_ply
 
 FRAME_KEYS = {"frame", "depth", "joints", "init_joints", "rmse_init_m", "rmse_m", "iterations",
               "converged", "seconds"}
-OPTIONAL_KEYS = {"notes", "energies_m2"}          # results.FrameResult: what the user should know
+OPTIONAL_KEYS = {"notes", "energies_m2", "unseen_joints"}   # results.FrameResult: what the user should know
 #: Bars on each frame's RMSE (m) of the default fit: measured 18.7-45.1 mm at the start
 #: and 6.8-14.3 mm after the fit (held-out dev_teen, 7 poses); a third of margin.
 RMSE_INIT_MAX = 0.060
@@ -393,6 +393,9 @@ SHORT_POSES = 3
 #: dev_teen: start 40.1 / 25.0 / 57.8 -> paper 27.3 / 15.8 / 51.1 (reach_forward: the free
 #: transforms stretch a bone by 81 mm), the articulated solver 23.3 / 15.2 / 15.3.
 PAPER_MAX_MM = 60.0
+#: The paper solver's completed body (free per-bone transforms) against the skeleton's
+#: posed body, median over the vertices (m): measured 13-27 mm on these three frames.
+PAPER_BODY_OFFSET_M = 0.04
 
 
 @pytest.fixture(scope="session")
@@ -417,25 +420,29 @@ def test_paper_solver_through_the_pipeline(fitted, short_capture, library_truth,
     """``--solver paper`` (free per-bone transforms, paper 3.3): every frame fitted and
     better than its start, the completed bodies are the rig under the free transforms
     (not a posed skeleton), and the joints land near the truth."""
-    from depth_pose.core.skinning import lbs
 
     out = tmp_path / "out"
     code, report = _fit([short_capture, "--out", out, "--rig", fitted[0], "--solver", "paper"])
     assert code == 0 and report.fitted == SHORT_POSES
     rig = report.rig
     start, end = [], []
+    offsets = []
     for entry, fit in zip(_frames(out), report.fits):
-        assert fit.free_transforms is not None, entry["frame"]
+        # the run keeps poses only (core.results.FitTrack); the completed body was skinned
+        # by the free transforms when the frame was fitted: it is not the skeleton's
+        # posed body, yet lies on it but for the transforms' freedom
         cv, _ = read_mesh_ply(out / "completed" / f"frame_{entry['frame']:04d}.ply")
-        expected = lbs(rig.rest_vertices, rig.weights, *fit.free_transforms)
-        assert np.abs(cv - expected).max() < 1e-5                        # float32 PLY
-        assert np.abs(cv - rig.posed_vertices(fit.pose)).max() > 1e-3   # not the skeleton's
+        offset = np.linalg.norm(cv - rig.posed_vertices(fit.pose), axis=1)
+        offsets.append((float(offset.max()), float(np.median(offset))))
+        assert offset.max() > 1e-3, entry["frame"]                 # not the skeleton's
+        assert np.median(offset) < PAPER_BODY_OFFSET_M, entry["frame"]
         assert 0 < entry["rmse_m"] <= entry["rmse_init_m"]
         truth = library_truth.pose_joints[entry["frame"]]
         start.append(_mpjpe_mm(list(entry["init_joints"].values()), truth))
         end.append(_mpjpe_mm(list(entry["joints"].values()), truth))
     with capsys.disabled():
-        print(f"\n  paper solver vs truth: start {np.round(start, 1)} -> {np.round(end, 1)} mm")
+        print(f"\n  paper solver vs truth: start {np.round(start, 1)} -> {np.round(end, 1)} mm;"
+              f" completed body off the skeleton's (max, median m): {np.round(offsets, 4)}")
     assert np.all(np.array(end) < np.array(start)), (np.round(start, 1), np.round(end, 1))
     assert max(end) < PAPER_MAX_MM, np.round(end, 1)
 
