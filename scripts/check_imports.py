@@ -10,8 +10,7 @@ functions, which Python runs late and so hides a circle until then) and reports:
 Layers, low to high (a module may import its own layer and the ones below):
 
 0. ``core`` and its subpackages (no bpy; inside core only the no-circle rule holds);
-1. ``blend`` (Blender scene code), ``props``, ``prefs`` and, while they exist, the
-   older ``bpy_glue`` and ``anim`` that ``blend`` replaces;
+1. ``blend`` (Blender scene code), ``props``, ``prefs``;
 2. ``operators`` and ``panels``;
 3. the package's top level: ``__init__``, ``__main__``, ``cli``.
 
@@ -29,7 +28,7 @@ from pathlib import Path
 #: (layer, top-level names in it), low to high; a name not listed is reported unknown.
 LAYERS: tuple[tuple[int, frozenset[str]], ...] = (
     (0, frozenset({"core"})),
-    (1, frozenset({"blend", "props", "prefs", "bpy_glue", "anim"})),
+    (1, frozenset({"blend", "props", "prefs"})),
     (2, frozenset({"operators", "panels"})),
     (3, frozenset({"__init__", "__main__", "cli"})),
 )
