@@ -881,12 +881,13 @@ def choose_person(depth: np.ndarray, labels: np.ndarray, count: int, intrinsics:
     return mask, notes, float(score)
 
 
-def _join_along_skeleton(person: np.ndarray, labels: np.ndarray, count: int, pts: np.ndarray,
-                         lab: np.ndarray, skeleton: np.ndarray, depth: np.ndarray,
+def _join_along_skeleton(person: np.ndarray, labels: np.ndarray, count: int, rays: np.ndarray,
+                         skeleton: np.ndarray, depth: np.ndarray,
                          along: float = 0.25, max_step: float = 0.7) -> np.ndarray:
     """Add to the person mask (H, W) the groups whose points lie mostly within ``along``
     m of the skeleton's bones and that touch the person in the image with a depth step
-    under ``max_step`` m (a self-occlusion edge, not a chair standing apart)."""
+    under ``max_step`` m (a self-occlusion edge, not a chair standing apart). rays
+    (H, W, 3): the pixels' rays (only the groups touching the person are back-projected)."""
     from .skeleton import PARENTS
     from .geometry import point_segment_distances
 
@@ -902,15 +903,18 @@ def _join_along_skeleton(person: np.ndarray, labels: np.ndarray, count: int, pts
     while changed:                                 # grow: a group may touch one just added
         changed = False
         ring = ndimage.binary_dilation(person, iterations=6) & ~person
-        near_depth = ndimage.grey_dilation(np.where(person, depth, 0), size=13)
+        near_depth = None                          # only when a group touches the ring
         for c in np.unique(labels[ring & (labels >= 0)]):
             if c == best or person[labels == c].any():
                 continue
+            if near_depth is None:
+                near_depth = ndimage.grey_dilation(np.where(person, depth, 0), size=13)
             contact = ring & (labels == c)
             step = np.median(np.abs(depth[contact] - near_depth[contact]))
             if step > max_step:
                 continue
-            q = pts[lab == c]
+            in_c = labels == c
+            q = rays[in_c] * depth[in_c][:, None].astype(np.float64)
             if len(q) < 30:
                 continue
             q = q[:: max(len(q) // 500, 1)]
@@ -929,10 +933,20 @@ def fill_small_holes(depth: np.ndarray, mask: np.ndarray, fillable: np.ndarray,
     depth (so the gap between an arm and the torso, where the wall was seen, stays
     open). Returns (depth, mask) with holes filled by normalized-convolution inpainting.
     """
-    holes = ndimage.binary_fill_holes(mask) & ~mask
-    if not holes.any():
+    # holes: the 4-connected pieces of ~mask that do not reach the border (what
+    # binary_fill_holes fills, in one labelling pass instead of dilating to convergence)
+    lab, n = ndimage.label(~mask)
+    edge = np.unique(np.concatenate([lab[0], lab[-1], lab[:, 0], lab[:, -1]]))
+    inner = np.ones(n + 1, bool)
+    inner[edge] = False
+    inner[0] = False
+    if not inner.any():
         return depth, mask
-    lab, n = ndimage.label(holes)
+    renum = np.zeros(n + 1, np.int32)              # kept pieces numbered 1..n in order
+    renum[inner] = np.arange(1, int(inner.sum()) + 1)
+    lab = renum[lab]
+    n = int(inner.sum())
+    holes = lab > 0
     sizes = np.bincount(lab.ravel(), minlength=n + 1)
     bad = np.bincount(lab[holes & ~fillable], minlength=n + 1) > 0
     ok = (sizes <= max_pixels) & ~bad
@@ -951,9 +965,10 @@ def fill_small_holes(depth: np.ndarray, mask: np.ndarray, fillable: np.ndarray,
     if not fill.any():
         return depth, mask
     depth = depth.copy()
-    known = mask.copy()
-    vals = np.where(known, depth, 0).astype(np.float64)
-    todo = fill.copy()
+    win = _bbox(fill, 1, *fill.shape)              # the holes and their rims: the fill
+    known = mask[win].copy()                       # reads nothing further out
+    vals = np.where(known, depth[win], 0).astype(np.float64)
+    todo = fill[win].copy()
     for _ in range(max_pixels):
         s = ndimage.uniform_filter(vals, 3, mode="constant")
         c = ndimage.uniform_filter(known.astype(np.float64), 3, mode="constant")
@@ -965,8 +980,9 @@ def fill_small_holes(depth: np.ndarray, mask: np.ndarray, fillable: np.ndarray,
         todo &= ~new
         if not todo.any():
             break
-    filled = fill & known
-    depth[filled] = vals[filled]
+    filled = np.zeros_like(fill)
+    filled[win] = fill[win] & known
+    depth[win][filled[win]] = vals[filled[win]]
     return depth, mask | filled
 
 
@@ -1127,12 +1143,11 @@ def clean_frame(depth: np.ndarray, intrinsics: Intrinsics, background: Backgroun
     if background is None:
         background = fit_background([depth], intrinsics, settings, up=skeleton_up(skeleton))
     noise = noise_of(background, intrinsics)
-    raw_valid = np.isfinite(depth) & (depth > 0)
-    in_range = range_cut(depth, intrinsics, settings)
-    if roi is not None:
-        inside = np.zeros_like(in_range)
-        inside[roi] = True
-        in_range &= inside
+    if roi is None:
+        in_range = range_cut(depth, intrinsics, settings)
+    else:                                          # no pass over the image outside the roi
+        in_range = np.zeros((h, w), bool)
+        in_range[roi] = range_cut(depth[roi], intrinsics, settings)
     fg0 = remove_planes(depth, in_range, intrinsics, background, settings)
     if not fg0.any():
         raise NoPersonError("no person in view: nothing is left after removing the floor, "
@@ -1152,9 +1167,7 @@ def clean_frame(depth: np.ndarray, intrinsics: Intrinsics, background: Backgroun
                                          up=up, grouped=True)
     static_crop = None if background.static is None else background.static[box]
     if skeleton is not None:
-        on = grouped >= 0
-        pts = rays[box][on] * da[on][:, None].astype(np.float64)
-        person = _join_along_skeleton(person, grouped, gcount, pts, grouped[on], skeleton, da)
+        person = _join_along_skeleton(person, grouped, gcount, rays[box], skeleton, da)
         person, trimmed = _trim_to_skeleton(person, da, rays[box], skeleton,
                                             settings.skeleton_trim)
         if trimmed:
@@ -1186,7 +1199,8 @@ def clean_frame(depth: np.ndarray, intrinsics: Intrinsics, background: Backgroun
     d = np.where(m, da[pbox], 0).astype(np.float32)
     t = thr[pbox]
     # fillable: no reading at all, or a reading dropped as an outlier (never background)
-    fillable = ~raw_valid[box][pbox] | (fg0[box][pbox] & ~fg[pbox])
+    dp = da[pbox]
+    fillable = ~(np.isfinite(dp) & (dp > 0)) | (fg0[box][pbox] & ~fg[pbox])
     d, m = fill_small_holes(d, m, fillable, t, settings.hole_max_pixels)
     d = np.where(m, d, 0).astype(np.float32)
 
