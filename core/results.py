@@ -12,6 +12,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import re
 import shutil
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -325,6 +326,33 @@ def write_mesh_ply(path: Path, vertices: np.ndarray, faces: np.ndarray) -> None:
     os.replace(tmp, path)
 
 
+_OWN_PLY_HEADER = re.compile(
+    rb"ply\nformat binary_little_endian 1\.0\nelement vertex (\d+)\nproperty float x\n"
+    rb"property float y\nproperty float z\nelement face (\d+)\n"
+    rb"property list uchar int vertex_indices\nend_header\n")
+
+
+def _read_own_ply(path: Path) -> tuple[np.ndarray, np.ndarray] | None:
+    """The layout :func:`write_mesh_ply` writes, read with numpy in one block (plyfile
+    parses the face lists row by row: 0.3-0.5 s for 20k faces); None for any other
+    layout, or a file that does not hold what its header says."""
+    with open(path, "rb") as fh:
+        data = fh.read()
+    head = _OWN_PLY_HEADER.match(data)
+    if head is None:
+        return None
+    nv, nf = int(head.group(1)), int(head.group(2))
+    face_dtype = np.dtype([("n", "u1"), ("i", "<i4", (3,))])
+    start = head.end()
+    if len(data) != start + 12 * nv + face_dtype.itemsize * nf:
+        return None
+    vertices = np.frombuffer(data, "<f4", 3 * nv, start).reshape(nv, 3).astype(np.float64)
+    face = np.frombuffer(data, face_dtype, nf, start + 12 * nv)
+    if nf and not (face["n"] == 3).all():
+        return None
+    return vertices, face["i"].astype(np.int64)
+
+
 def read_mesh_ply(path: Path) -> tuple[np.ndarray, np.ndarray]:
     """Read a triangle mesh PLY -> vertices (V, 3) float64 m, faces (F, 3) int64."""
     from plyfile import PlyData
@@ -332,6 +360,21 @@ def read_mesh_ply(path: Path) -> tuple[np.ndarray, np.ndarray]:
     path = Path(path)
     if not path.is_file():
         raise DepthPoseError(f"{path}: mesh file not found")
+    own = _read_own_ply(path)
+    if own is not None:
+        vertices, faces = own
+    else:
+        vertices, faces = _read_ply_general(path, PlyData)
+    if faces.ndim != 2 or (faces.size and faces.shape[1] != 3):
+        raise DepthPoseError(f"{path}: faces are not triangles; triangulate the mesh")
+    if faces.size and (faces.min() < 0 or faces.max() >= len(vertices)):
+        raise DepthPoseError(f"{path}: faces refer to vertices the file does not have; the "
+                             "file is damaged: re-export it")
+    return vertices, faces
+
+
+def _read_ply_general(path: Path, PlyData) -> tuple[np.ndarray, np.ndarray]:
+    """Any PLY plyfile reads -> vertices (V, 3) float64, faces (F, k) int64."""
     try:
         ply = PlyData.read(str(path))
         v = ply["vertex"]
@@ -343,11 +386,6 @@ def read_mesh_ply(path: Path) -> tuple[np.ndarray, np.ndarray]:
             faces = np.zeros((0, 3), np.int64)
     except Exception as exc:  # plyfile raises several types for a bad file
         raise DepthPoseError(f"{path}: cannot read the PLY mesh ({exc}); re-export it") from None
-    if faces.ndim != 2 or (faces.size and faces.shape[1] != 3):
-        raise DepthPoseError(f"{path}: faces are not triangles; triangulate the mesh")
-    if faces.size and (faces.min() < 0 or faces.max() >= len(vertices)):
-        raise DepthPoseError(f"{path}: faces refer to vertices the file does not have; the "
-                             "file is damaged: re-export it")
     return vertices, faces
 
 

@@ -81,3 +81,30 @@ def test_bad_mesh_and_results_files(tmp_path):
     (tmp_path / "results.json").write_text('{"frames": [{"depth": 1}]}')
     with pytest.raises(DepthPoseError, match="not a Depth Pose results file"):
         res.read_results(tmp_path)
+
+
+def test_mesh_ply_fast_read_matches_plyfile_and_other_layouts_still_read(tmp_path):
+    """Our own layout is read with numpy; the same numbers as plyfile's reading; a
+    layout we do not write (ASCII, quads, truncated) goes through plyfile as before."""
+    from plyfile import PlyData, PlyElement
+
+    v, f = _mesh(3)
+    res.write_mesh_ply(tmp_path / "m.ply", v, f)
+    vr, fr = res.read_mesh_ply(tmp_path / "m.ply")
+    ply = PlyData.read(str(tmp_path / "m.ply"))
+    assert np.array_equal(vr, np.column_stack([ply["vertex"][c] for c in "xyz"]).astype(np.float64))
+    assert np.array_equal(fr, np.stack(ply["face"]["vertex_indices"])) and fr.dtype == np.int64
+    vert = np.array([tuple(p) for p in v.astype(np.float32)], dtype=[("x", "f4"), ("y", "f4"), ("z", "f4")])
+    face = np.array([(list(t),) for t in f], dtype=[("vertex_indices", "i4", (3,))])
+    PlyData([PlyElement.describe(vert, "vertex"), PlyElement.describe(face, "face")],
+            text=True).write(str(tmp_path / "a.ply"))
+    va, fa = res.read_mesh_ply(tmp_path / "a.ply")
+    assert np.allclose(va, vr, atol=1e-6) and np.array_equal(fa, fr)
+    quads = np.array([([0, 1, 2, 3],)], dtype=[("vertex_indices", "i4", (4,))])
+    PlyData([PlyElement.describe(vert, "vertex"), PlyElement.describe(quads, "face")]).write(
+        str(tmp_path / "q.ply"))
+    with pytest.raises(DepthPoseError, match="triangulate"):
+        res.read_mesh_ply(tmp_path / "q.ply")
+    (tmp_path / "t.ply").write_bytes((tmp_path / "m.ply").read_bytes()[:-5])
+    with pytest.raises(DepthPoseError, match="t.ply"):
+        res.read_mesh_ply(tmp_path / "t.ply")
