@@ -2,8 +2,12 @@
 
 For an animator stepping through the timeline (issue 17): synchronous (no job), no
 files written, and nothing read twice that can be kept: the opened capture and its
-pose background stay in the session (operators/session.py) until the folder changes.
-The rig is read back from the scene each time (the artist may have painted weights).
+pose background stay in the session (operators/session.py) until the folder changes;
+the rig read back from the scene and its FitModel stay there until the rig's signature
+changes (session.rig_signature: its token, or an edit of its mesh, weights, shape keys
+or bones). The frame is fitted by ``core.track.fit_depth_frame`` warm-started from a
+neighbouring keyed frame's pose when there is one (cleaned in its box, 3 iterations),
+as Fit Poses fits a sequence.
 """
 from __future__ import annotations
 
@@ -14,22 +18,73 @@ import bpy
 from . import _common, jobs
 
 
-def fit_one_frame(capture, background, rig, k: int, settings):
-    """The core fit of pose frame ``k`` alone: a ``FrameFit`` or None (the frame failed).
+def fit_one_frame(capture, background, model, k: int, settings, previous=None):
+    """The core fit of pose frame ``k`` alone: a ``FrameFit``.
 
-    capture: ``core.capture.Capture``; background: its pose frames' background; rig:
-    ``core.rig.Rig`` in camera space; settings: ``core.pipeline.PipelineSettings``.
+    capture: ``core.capture.Capture``; background: its pose frames' background; model:
+    ``core.fitmodel.FitModel`` of the rig (camera space); settings: ``core.fit.FitSettings``;
+    previous: a ``FrameFit`` of a neighbouring frame to start from, or None (the frame
+    is cleaned whole and started from its tracker skeleton or the rest body). Raises
+    DepthPoseError (no such frame, no person, a diverged fit).
     """
-    from dataclasses import replace
-
     from ..core.errors import DepthPoseError
-    from ..core.pipeline import fit_sequence
+    from ..core.pipeline import _frame_tracker
+    from ..core.track import fit_depth_frame
 
     by_index = {f.index: f for f in capture.poses}
     if k not in by_index:
         raise DepthPoseError(f"{capture.root / 'poses'}: no pose frame {k} (the capture has "
                              f"frames 0-{len(capture.poses) - 1}); go to a pose frame")
-    return fit_sequence(replace(capture, poses=(by_index[k],)), rig, background, settings)[0]
+    frame = by_index[k]
+    depth = capture.depth(frame)
+    tracker, _ = _frame_tracker(capture, frame)
+    return fit_depth_frame(model, depth, capture.intrinsics, background, tracker, previous,
+                           settings, name=capture.relative(frame.depth)).fit
+
+
+def cached_model(context, objects, cache, settings):
+    """The rig read back from the scene and its FitModel, from the session while the
+    rig's signature (session.rig_signature) and the fit's spacings are unchanged."""
+    from .. import blend
+    from ..core.fitmodel import FitModel
+    from . import session
+
+    arm = objects.armature
+    fallback = cache.rig.weights if cache.rig is not None \
+        and cache.rig_token == arm.get(blend.ids.TOKEN) else None
+    key = session.rig_signature(context, objects) + (id(fallback),)
+    if cache.read_rig is None or cache.read_rig_key != key:
+        cache.read_rig = blend.rig.rig_from_objects(objects, fallback_weights=fallback)
+        cache.read_rig_key, cache.fit_model = key, None       # painted weights
+    model_key = (settings.energy_spacing, settings.sample_spacing)
+    if cache.fit_model is None or cache.fit_model_key != model_key:
+        cache.fit_model, cache.fit_model_key = FitModel(cache.read_rig, settings), model_key
+    return cache.fit_model
+
+
+def neighbour_fit(model, armature, first: int, k: int):
+    """A ``FrameFit`` holding the keyed pose of pose frame k - 1, else k + 1 (the
+    frames the rig's fit keyed), to warm-start frame k from; None when neither is keyed."""
+    from .. import blend
+    from ..core.fitmodel import FrameFit
+    from ..core.skeleton import forward_kinematics
+
+    state = blend.keys.fit_state(armature)
+    if state is None or state.first_frame != first:
+        return None
+    keyed = set(state.frames)
+    near = [n for n in (k - 1, k + 1) if n in keyed]
+    if not near:
+        return None
+    frames, poses = blend.keys.read_pose_keys(armature)
+    by_frame = {int(round(f)) - first: p for f, p in zip(frames, poses)}
+    for n in near:
+        if n in by_frame:
+            pose = by_frame[n]
+            joints, _ = forward_kinematics(model.rig.rest_joints, pose)
+            return FrameFit(pose=pose, joints=joints, init_pose=pose, init_joints=joints,
+                            energies=(0.0,), iterations=0, converged=True, seconds=0.0)
+    return None
 
 
 class DEPTHPOSE_OT_fit_current_frame(bpy.types.Operator):
@@ -57,7 +112,6 @@ class DEPTHPOSE_OT_fit_current_frame(bpy.types.Operator):
         from .. import blend, prefs
         from ..core.errors import DepthPoseError
         from ..core.fit import FitSettings
-        from ..core.pipeline import PipelineSettings
         from . import session
 
         t0 = time.perf_counter()
@@ -73,19 +127,16 @@ class DEPTHPOSE_OT_fit_current_frame(bpy.types.Operator):
                                  f"(scene frame {first}); go to a pose frame")
         data = session.pose_data(scene, _common.capture_folder(context))
         cache = session.get(scene)
-        fallback = cache.rig.weights if cache.rig is not None \
-            and cache.rig_token == arm.get(blend.ids.TOKEN) else None
-        rig = blend.rig.rig_from_objects(objects, fallback_weights=fallback)  # painted weights
-        settings = PipelineSettings(fit=FitSettings(
-            solver=s.solver, correspondences=s.correspondences,
-            max_iterations=s.max_iterations), write_completed=False)
+        settings = FitSettings(solver=s.solver, correspondences=s.correspondences,
+                               max_iterations=s.max_iterations)
+        model = cached_model(context, objects, cache, settings)
+        previous = neighbour_fit(model, arm, first, k)
         t_read = time.perf_counter()
-        fit = fit_one_frame(data.capture, data.background, rig, k, settings)
+        try:
+            fit = fit_one_frame(data.capture, data.background, model, k, settings, previous)
+        except DepthPoseError as exc:
+            raise DepthPoseError(f"pose frame {k} could not be fitted: {exc}") from None
         t_fit = time.perf_counter()
-        if fit is None:
-            raise DepthPoseError(f"pose frame {k} could not be fitted (no person found, or the "
-                                 "fit diverged); Fit Poses with an output folder writes why "
-                                 "into results.json")
         state = blend.keys.key_fits(scene, arm, {k: (fit.pose, fit.rmse)}, first,
                                     replace_all=False)
         scene.frame_set(first + k)

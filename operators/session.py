@@ -22,6 +22,10 @@ class Session:
     rig: object = None           # core.rig.Rig as built (before any weight painting)
     rig_token: str = ""          # == the armature's depth_pose_token
     poses: object = None         # PoseData of the capture Fit Current Frame last read
+    read_rig: object = None      # core.rig.Rig Fit Current Frame last read back ...
+    read_rig_key: tuple = ()     # ... for this signature (rig_signature)
+    fit_model: object = None     # core.fitmodel.FitModel of read_rig ...
+    fit_model_key: tuple = ()    # ... for these FitSettings (energy / sample spacing)
 
 
 @dataclass(frozen=True)
@@ -64,6 +68,34 @@ def pose_data(scene, folder) -> PoseData:
 
 _SESSIONS: dict[int, Session] = {}
 
+#: (type, name) of a Mesh, Armature or shape-key datablock -> how many times the
+#: depsgraph saw it change (weight painting, vertex-group edits, shape keys, edit mode;
+#: not posing or keying the armature, which changes only the objects): a cheap signature
+#: of the painted weights, which take ~50 ms to read back (Blender has no bulk read of
+#: vertex-group weights).
+_DATA_EDITS: dict[tuple[str, str], int] = {}
+_WATCHED = (bpy.types.Mesh, bpy.types.Armature, bpy.types.Key)
+#: Bumped on undo / redo: the data may be back at any earlier state.
+_EPOCH = [0]
+
+
+def rig_signature(context, objects) -> tuple:
+    """A cheap signature of the rig as Fit Current Frame reads it back (the armature's
+    token, the body mesh and how often it was edited, its vertex / group counts, the
+    undo epoch, the mode): equal signatures mean the same weights, vertices and bones
+    (the rest bones are only changed in edit mode, which the mode covers)."""
+    from .. import blend
+
+    context.evaluated_depsgraph_get()            # run the update handlers for edits pending
+    arm, body = objects.armature, objects.body
+    mesh = body.data
+    ids = [mesh, arm.data] + ([mesh.shape_keys] if mesh.shape_keys is not None else [])
+    return (arm.get(blend.ids.TOKEN), arm.name_full, body.name_full, len(mesh.vertices),
+            len(body.vertex_groups), _EPOCH[0], context.mode,
+            tuple(map(tuple, arm.matrix_world)),
+            *((type(i).__name__, i.name_full, _DATA_EDITS.get((type(i).__name__, i.name_full), 0))
+              for i in ids))
+
 
 def _key(scene) -> int:
     return int(getattr(scene, "session_uid", 0)) or hash(scene.name_full)
@@ -85,14 +117,36 @@ def clear() -> None:
 @bpy.app.handlers.persistent
 def _on_load(*_args):
     clear()
+    _DATA_EDITS.clear()
+
+
+@bpy.app.handlers.persistent
+def _on_depsgraph(_scene, depsgraph):
+    for update in depsgraph.updates:
+        if isinstance(update.id, _WATCHED):
+            key = (type(update.id).__name__, update.id.original.name_full)
+            _DATA_EDITS[key] = _DATA_EDITS.get(key, 0) + 1
+
+
+@bpy.app.handlers.persistent
+def _on_undo(*_args):
+    _EPOCH[0] += 1
+
+
+_HANDLERS = (("load_post", _on_load), ("depsgraph_update_post", _on_depsgraph),
+             ("undo_post", _on_undo), ("redo_post", _on_undo))
 
 
 def register():
-    if _on_load not in bpy.app.handlers.load_post:
-        bpy.app.handlers.load_post.append(_on_load)
+    for name, func in _HANDLERS:
+        handlers = getattr(bpy.app.handlers, name)
+        if func not in handlers:
+            handlers.append(func)
 
 
 def unregister():
-    if _on_load in bpy.app.handlers.load_post:
-        bpy.app.handlers.load_post.remove(_on_load)
+    for name, func in _HANDLERS:
+        handlers = getattr(bpy.app.handlers, name)
+        if func in handlers:
+            handlers.remove(func)
     clear()
