@@ -81,20 +81,29 @@ _EPOCH = [0]
 
 def rig_signature(context, objects) -> tuple:
     """A cheap signature of the rig as Fit Current Frame reads it back (the armature's
-    token, the body mesh and how often it was edited, its vertex / group counts, the
-    undo epoch, the mode): equal signatures mean the same weights, vertices and bones
-    (the rest bones are only changed in edit mode, which the mode covers)."""
+    token and transform, how often the depsgraph saw its body mesh, armature data or
+    shape keys change, vertex / group counts, the undo epoch): equal signatures mean the
+    same weights, vertices and bones. The edits are counted by a depsgraph handler, which
+    Blender runs after each paint stroke or edit in the UI; a script that edits weights
+    and calls the operator at once must let the depsgraph update first
+    (``view_layer.update()``): inside an operator the handler does not run. While
+    painting or editing the rig (those modes), the rig is read every time."""
     from .. import blend
 
-    context.evaluated_depsgraph_get()            # run the update handlers for edits pending
+    if context.mode in _EDIT_MODES:
+        return (new_token(),)                      # never equal: read it back
     arm, body = objects.armature, objects.body
     mesh = body.data
     ids = [mesh, arm.data] + ([mesh.shape_keys] if mesh.shape_keys is not None else [])
     return (arm.get(blend.ids.TOKEN), arm.name_full, body.name_full, len(mesh.vertices),
-            len(body.vertex_groups), _EPOCH[0], context.mode,
-            tuple(map(tuple, arm.matrix_world)),
+            len(body.vertex_groups), _EPOCH[0], tuple(map(tuple, arm.matrix_world)),
             *((type(i).__name__, i.name_full, _DATA_EDITS.get((type(i).__name__, i.name_full), 0))
               for i in ids))
+
+
+#: Modes in which the body's weights, shape or rest bones may be changing (posing in
+#: pose mode changes none of what is read back).
+_EDIT_MODES = ("PAINT_WEIGHT", "EDIT_MESH", "EDIT_ARMATURE", "SCULPT")
 
 
 def _key(scene) -> int:

@@ -799,6 +799,34 @@ def test_fit_current_frame_keys_that_frame_only_and_adds_little(bpy, opened, ble
         bpy.ops.depth_pose.fit_current_frame()
 
 
+def test_fit_current_frame_reads_the_rig_back_only_after_an_edit(bpy, opened, blend, staged,
+                                                                 addon):
+    """The rig read back from the scene and its FitModel stay in the session across
+    calls (stepping through frames); a weight painted on the body reads it again."""
+    session = importlib.import_module(addon.__name__ + ".operators.session")
+    rig = blend.rig.find_rig(opened)
+    first = blend.keys.fit_state(rig.armature).first_frame
+    opened.depth_pose.max_iterations = 3
+    cache = session.get(opened)
+    seen = []
+    for k in (1, 2, 0):
+        opened.frame_set(first + k)
+        assert bpy.ops.depth_pose.fit_current_frame() == {'FINISHED'}
+        seen.append((cache.read_rig, cache.fit_model))
+    assert seen[0][0] is not None
+    assert all(r is seen[0][0] and m is seen[0][1] for r, m in seen)      # read once
+    group = max(rig.body.data.vertices[0].groups, key=lambda g: g.weight)
+    group.weight *= 0.5                                                    # "painting"
+    bpy.context.view_layer.update()          # as Blender's main loop does after a stroke
+    opened.frame_set(first + 1)
+    assert bpy.ops.depth_pose.fit_current_frame() == {'FINISHED'}
+    assert cache.read_rig is not seen[0][0] and cache.fit_model is not seen[0][1]
+    painted = blend.rig.read_weights(rig.body)
+    np.testing.assert_allclose(cache.read_rig.weights[:1].toarray(), painted[:1].toarray())
+    assert bpy.ops.depth_pose.fit_current_frame() == {'FINISHED'}
+    assert cache.fit_model is not seen[0][1]
+
+
 # ---- issue 11: what the viewport shows after Import -> Reconstruct -> Rig -> Fit -------------
 # Measured in ``staged`` on the live scene (a new empty file, every stage through bpy.ops,
 # the clouds imported before the scan and the rig). The first version left the body 0.9 m
