@@ -829,7 +829,8 @@ def choose_person(depth: np.ndarray, labels: np.ndarray, count: int, intrinsics:
         cues = {"size": min(1.0, garea / 0.3) ** 0.5}
         cues["centre"] = 1.0 - 0.3 * min(1.0, abs(ui.mean() - intrinsics.cx) / (w_img / 2))
         if joints is not None:
-            d = np.sqrt(((joints[:, None, :] - q[None, :, :]) ** 2).sum(-1)).min(axis=1)
+            # sqrt of the smallest squared distance: the same numbers (sqrt is monotonic)
+            d = np.sqrt(((joints[:, None, :] - q[None, :, :]) ** 2).sum(-1).min(axis=1))
             cues["tracker"] = 0.1 + 0.9 * float(np.mean(d < 0.2))
         elif prior is not None:
             off = q.mean(axis=0) - prior
