@@ -179,13 +179,13 @@ def _points_scaling(capture, rig, background, fit, counts):
     from depth_pose.core.clean import CleanSettings, clean_frame
     from depth_pose.core.fit import FitModel, fit_frame
     from depth_pose.core.initial import choose_start
-    from depth_pose.core.pipeline import _frame_tracker
+    from depth_pose.core.pipeline import frame_tracker
 
     model = FitModel(rig, fit)
     frames = []
     for frame in capture.poses:
         depth = capture.depth(frame)
-        tracker, _ = _frame_tracker(capture, frame)
+        tracker, _ = frame_tracker(capture, frame)
         cleaned = clean_frame(depth, capture.intrinsics, background, CleanSettings(),
                               prior=np.nanmean(tracker, axis=0), skeleton=tracker, surface=False)
         frames.append((depth, tracker, cleaned.points))

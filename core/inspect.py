@@ -71,7 +71,7 @@ class InspectedFrame:
 
 def _tracker(capture: Capture, frame) -> np.ndarray | None:
     """The frame's tracker joints (18, 3) m or None (an unreadable file is ignored, as
-    core.pipeline._frame_tracker does)."""
+    core.pipeline.frame_tracker does)."""
     if frame.skeleton is None:
         return None
     try:

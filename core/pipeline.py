@@ -34,7 +34,8 @@ from .results import FitState, FitTrack, FrameResult, ResultsFolder
 
 __all__ = ["Cancelled", "PipelineSettings", "PipelineReport", "RigBuild", "reconstruct",
            "capture_floor", "standard_pose_tracker", "make_rig", "make_rig_from_mesh",
-           "fit_poses", "run_pipeline", "fit_sequence", "pose_background", "load_rig"]
+           "fit_poses", "run_pipeline", "fit_sequence", "pose_background", "load_rig",
+           "frame_tracker"]
 
 
 @dataclass(frozen=True)
@@ -397,7 +398,7 @@ def pose_background(capture: Capture, messages: list[str] | None = None, count: 
         if (depth > 0).any():
             depths.append(depth)
             if up is None:
-                up = skeleton_up(_frame_tracker(capture, frame, depth)[0])
+                up = skeleton_up(frame_tracker(capture, frame, depth)[0])
         if len(depths) == count:
             break
     if not depths:
@@ -458,7 +459,7 @@ def fit_sequence(capture: Capture, rig, background, settings: PipelineSettings,
             continue
         try:
             depth = capture.depth(frame)
-            tracker_joints, tracker_note = _frame_tracker(capture, frame, depth,
+            tracker_joints, tracker_note = frame_tracker(capture, frame, depth,
                                                           background.floor_plane)
             tracked = fit_depth_frame(model, depth, capture.intrinsics, background, tracker_joints,
                                       previous, settings.fit, name=depth_rel)
@@ -670,7 +671,7 @@ def completed_body(rig, result: FrameFit) -> np.ndarray:
     return rig.posed_vertices(result.pose)
 
 
-def _frame_tracker(capture: Capture, frame: FrameFiles, depth: np.ndarray | None = None,
+def frame_tracker(capture: Capture, frame: FrameFiles, depth: np.ndarray | None = None,
                    floor_plane=None) -> tuple[np.ndarray | None, str | None]:
     """The frame's tracker joints (18, 3) m (NaN = absent) or None, and a note. With the
     frame's depth (H, W) m (and floor plane), a skeleton in the other camera convention

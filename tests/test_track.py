@@ -13,7 +13,7 @@ from depth_pose.core import synth, track
 from depth_pose.core.capture import open_capture
 from depth_pose.core.clean import CleanSettings, clean_frame
 from depth_pose.core.fitmodel import FitModel, FitSettings
-from depth_pose.core.pipeline import _frame_tracker, pose_background
+from depth_pose.core.pipeline import frame_tracker, pose_background
 from depth_pose.core.rig import Rig
 
 from conftest import LIBRARY_BODY
@@ -36,7 +36,7 @@ def video(tmp_path_factory):
     model, background = FitModel(rig, settings), pose_background(capture)
     tracked, previous = [], None
     for frame in capture.poses:
-        joints, _ = _frame_tracker(capture, frame)
+        joints, _ = frame_tracker(capture, frame)
         t = track.fit_depth_frame(model, capture.depth(frame), capture.intrinsics, background,
                                   joints, previous, settings)
         tracked.append(t)
@@ -76,7 +76,7 @@ def test_cleaning_in_the_box_finds_what_the_whole_image_does(video):
     capture, _, background, tracked, model = video
     frame = capture.poses[3]
     depth = capture.depth(frame)
-    joints, _ = _frame_tracker(capture, frame)
+    joints, _ = frame_tracker(capture, frame)
     body = track._silhouette(model, tracked[2].fit.pose, capture.intrinsics, depth.shape)
     roi = track._search_box(body, joints, capture.intrinsics)
     assert roi is not None and (roi[0].stop - roi[0].start) * (roi[1].stop - roi[1].start) \
