@@ -106,7 +106,14 @@ def repose_report(report, mode: str):
         return report
     rig, offset = repose_rig(report.rig, mode)
     rest = report.rig.rest_joints
-    fits = tuple(None if f is None else replace(
-        f, pose=convert_pose(f.pose, offset, rest),
-        init_pose=convert_pose(f.init_pose, offset, rest)) for f in report.fits)
-    return replace(report, rig=rig, fits=fits)
+
+    def converted(f):
+        # a run's fits are core.results.FittedPose (pose only); a FrameFit has its start too
+        if f is None:
+            return None
+        f = replace(f, pose=convert_pose(f.pose, offset, rest))
+        if getattr(f, "init_pose", None) is not None:
+            f = replace(f, init_pose=convert_pose(f.init_pose, offset, rest))
+        return f
+
+    return replace(report, rig=rig, fits=tuple(converted(f) for f in report.fits))

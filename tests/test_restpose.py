@@ -117,18 +117,19 @@ def test_rig_command_rest_pose(small_rig, tmp_path):
 
 
 def _fake_report(small_rig, random_pose):
-    from depth_pose.core.fit import FrameFit
+    """A fit's report as run_pipeline returns it: a FitTrack of three fitted poses and a
+    failed frame."""
     from depth_pose.core.pipeline import PipelineReport
+    from depth_pose.core.results import FitTrack, FittedPose
 
     rng = np.random.default_rng(4)
-    fits = []
+    fits = FitTrack(4)
     for _ in range(3):
         pose = random_pose(rng)
         joints, _ = sk.forward_kinematics(small_rig.rest_joints, pose)
-        fits.append(FrameFit(pose=pose, joints=joints, init_pose=pose, init_joints=joints,
-                             energies=(1.0,), iterations=1, converged=True, seconds=0.0))
-    return PipelineReport(frames=4, fitted=3, failed=1, mean_rmse=0.01, seconds=0.0,
-                          rig=small_rig, fits=tuple(fits) + (None,))
+        fits.append(FittedPose(pose=pose, joints=joints, rmse=0.01, rmse_init=0.02))
+    fits.append(None)
+    return PipelineReport(frames=(0, 1, 2, 3), fits=fits, rig=small_rig)
 
 
 def test_fit_report_reposed_keeps_every_frames_joints(small_rig, random_pose):
