@@ -701,8 +701,10 @@ def write_synthetic_capture(out, seed: int = 0, turntable_frames: int = 60, pose
                  {"source": "library", "name": lib.name, "file": lib.path.name,
                   "poses": list(lib.pose_names),
                   "weights": "generator inverse-distance weights on the library's true joints "
-                             "(carry the turntable sway only; pose frames are the library's "
-                             "own meshes)"}),
+                             + ("(they carry the turntable sway and the motion: the pose frames "
+                                "are the standard pose moved by them)" if video is not None else
+                                "(they carry the turntable sway only; the pose frames are the "
+                                "library's own meshes)")}),
     }
     text = json.dumps(truth, indent=1, allow_nan=False)
     (truth_dir / "truth.json").write_text(text + "\n", encoding="utf-8")
@@ -723,7 +725,8 @@ class Truth:
     (4,) n.x + d = 0 with n up; info: the whole truth.json.
 
     ``poses[i]`` is the sk.Pose of pose frame i, or None when the subject is a library
-    body (its pose frames are the library's own meshes, not an LBS of ours): use
+    body posing (its pose frames are the library's own meshes, not an LBS of ours; a
+    library body's motion video is an LBS of its standard pose, and has poses): use
     :meth:`pose_mesh` for the true surface and ``pose_joints`` for the joints. The
     weights of a library body are the generator's on its true joints (they carry the
     turntable sway only). ``info["room"]``, ``info["sensor"]``, ``info["body"]`` say
