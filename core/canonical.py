@@ -367,11 +367,79 @@ def warp_to_rest(rig, view: TurntableView, pose: sk.Pose, target: sk.Pose):
     return out, nrm, dist
 
 
+#: Whether the rest-pose model is moved to where the subject stood on average
+#: (mean_stance). The registration aligns every frame to turntable frame 0, so the
+#: rigid model (and the warp, which keeps the registration) sits at frame 0's stance,
+#: which the sway has moved. The six calibration bodies (issue-15 sway, 90 frames,
+#: rest-pose model, mean Chamfer to the true body): dev_m_lanky 3.45 -> 3.09,
+#: dev_f_curvy 5.21 -> 2.96, dev_m_short_heavy 3.03 -> 2.36, dev_f_petite 4.15 -> 3.08,
+#: dev_f_tall_thin 3.16 -> 2.75, dev_m_tall_athletic 4.15 -> 2.74 mm; rigid turns
+#: forced through the pass 1.38 -> 1.36, 1.30 -> 1.20, 1.47 -> 1.39, 1.73 -> 1.62 (the
+#: first four). A steady-speed turn (one angle a frame) was tried as well: 2.28 on
+#: dev_f_curvy, worse on dev_m_lanky and dev_m_short_heavy, and a person who turns on
+#: their own feet does not turn steadily: each frame keeps its own angle.
+PLACE_AT_MEAN_STANCE = True
+
+
+def mean_stance(poses: np.ndarray, centre: np.ndarray, up: np.ndarray | None = None) -> np.ndarray:
+    """The rigid motion (4, 4) that carries a model at frame 0's stance to the subject's
+    mean stance over the turn.
+
+    poses (K, 4, 4): camera -> model space registrations of one fixed camera (the
+    model space is frame 0's camera space up to the rigid poses[0]); centre (3,) m,
+    model space: a point of the body (the model's centroid) about which the motions
+    are averaged; up (3,) or None, model space: the
+    turn's axis direction (the floor's normal: a subject turns about the vertical, on
+    a turntable or on their own feet), else estimated from the rotations (the
+    direction they move least). A steady turn is a rotation about one fixed axis
+    (direction up, through a point fitted by least squares) by each frame's own angle
+    (the rotation's twist about that axis: a turn need not be steady in speed); what
+    each registration holds beyond it, D_i = P_i Q_i^-1, is the subject's sway against
+    frame 0 (tilt and shift; a turn of the whole body about the vertical cannot be told
+    from the turn and stays at frame 0's). Returns the mean of the D_i^-1 (chordal mean
+    rotation, mean image of centre)."""
+    from scipy.spatial.transform import Rotation
+
+    W = np.asarray(poses[0], dtype=np.float64)       # model space = frame 0's camera space by W
+    Wi = np.linalg.inv(W)
+    P = Wi @ np.asarray(poses, dtype=np.float64)     # frame 0's the identity
+    # about the body's centre (the camera and the model space are frame 0's camera space
+    # both): a tilt of the subject then moves no translation by the camera's lever arm
+    Tc = np.eye(4)
+    Tc[:3, 3] = Wi[:3, :3] @ np.asarray(centre, dtype=np.float64) + Wi[:3, 3]
+    P = np.linalg.inv(Tc) @ P @ Tc
+    R, t = P[:, :3, :3], P[:, :3, 3]
+    E = R - np.eye(3)
+    n = np.linalg.eigh(np.einsum("kba,kbc->ac", E, E))[1][:, 0]
+    if up is not None and np.linalg.norm(up) > 0:
+        u = Wi[:3, :3] @ np.asarray(up, dtype=np.float64)[:3]
+        n = u / np.linalg.norm(u)
+    q = Rotation.from_matrix(R).as_quat()                            # x, y, z, w
+    theta = 2.0 * np.arctan2(q[:, :3] @ n, q[:, 3])                  # twist about n
+    Rq = Rotation.from_rotvec(theta[:, None] * n).as_matrix()        # (K, 3, 3)
+    # the axis point: t_i = o + Rq_i b over the frames, the axis through -b. o + b is a
+    # shift all frames share against frame 0 (frame 0's own stance is one of many);
+    # fitting t_i = (I - Rq_i) a instead forces it to nothing and half of it into the
+    # axis (calibration bodies, issue-15 sway: 3.17 / 3.74 / 2.52 mm instead of
+    # 3.09 / 2.96 / 2.36 on dev_m_lanky / dev_f_curvy / dev_m_short_heavy)
+    A = np.concatenate([np.tile(np.eye(3), (len(P), 1)), Rq.reshape(-1, 3)], axis=1)
+    a = -np.linalg.lstsq(A, t.reshape(-1), rcond=None)[0][3:]
+    Q = np.tile(np.eye(4), (len(P), 1, 1))
+    Q[:, :3, :3] = Rq
+    Q[:, :3, 3] = a - Rq @ a
+    Dinv = Q @ np.linalg.inv(P)                                      # (K, 4, 4) D_i^-1
+    U, _, Vt = np.linalg.svd(Dinv[:, :3, :3].mean(axis=0))
+    Rm = U @ np.diag([1.0, 1.0, np.sign(np.linalg.det(U @ Vt))]) @ Vt
+    out = np.eye(4)
+    out[:3, :3], out[:3, 3] = Rm, Dinv[:, :3, 3].mean(axis=0)   # the centre's mean image
+    return W @ Tc @ out @ np.linalg.inv(Tc) @ Wi
+
+
 def fuse_in_rest_pose(vertices: np.ndarray, faces: np.ndarray, views: list[TurntableView],
                       intrinsics: Intrinsics, settings: CanonicalSettings = CanonicalSettings(),
                       turn_deg: float = 360.0,
                       tracker: np.ndarray | None = None, tick=None, *, surface,
-                      distance) -> CanonicalResult:
+                      distance, up: np.ndarray | None = None) -> CanonicalResult:
     """Refine the rigid model (V, 3) m / faces (F, 3) of the registered ``views`` by
     fusing them in the subject's rest pose (module docstring).
 
@@ -379,7 +447,9 @@ def fuse_in_rest_pose(vertices: np.ndarray, faces: np.ndarray, views: list[Turnt
     rig's starting joints); tick(fraction, message) reports progress (may raise
     Cancelled); surface(points (N, 3), normals (N, 3)) -> closed (V, 3), (F, 3): the
     reconstruction's closing step; distance(Va, Fa, Vb, Fb) -> mean symmetric Chamfer
-    (m). Returns the model (the rigid one when not applied), drift per limb and
+    (m); up (3,) or None: the floor's normal (mean_stance). Returns the model (the
+    rigid one when not applied; the rest-pose one at the mean stance when
+    PLACE_AT_MEAN_STANCE), drift per limb and
     frames left out. Raises DepthPoseError only where build_rig does (a model the
     embedding cannot read).
     """
@@ -457,5 +527,8 @@ def fuse_in_rest_pose(vertices: np.ndarray, faces: np.ndarray, views: list[Turnt
         V, F, applied = v2, f2, True
         if change < settings.converged_mm:
             break
+    if applied and PLACE_AT_MEAN_STANCE:
+        M = mean_stance(np.array([v.pose for v in views]), V.mean(axis=0), up)
+        V = V @ M[:3, :3].T + M[:3, 3]
     return CanonicalResult(applied, V, F, drift, rejected, tuple(changes),
                            time.perf_counter() - t0, tuple(notes), joints, (V0, F0))

@@ -425,7 +425,8 @@ def _reconstruct(capture: Capture, settings: ReconstructSettings,
             canon = fuse_in_rest_pose(vertices, faces, views, intr, settings.canonical, turn,
                                       tracker=skeleton0 if used[0] == 0 else None,
                                       tick=lambda f, m: tick(0.92 + 0.07 * f, m),
-                                      surface=surface, distance=distance)
+                                      surface=surface, distance=distance,
+                                      up=None if floor is None else floor[:3])
         except Cancelled:
             raise
         except DepthPoseError as exc:      # the rig cannot be embedded in this model

@@ -117,6 +117,49 @@ ERR99_M = 0.004
 
 #: The test turntable: the held-out body dev_teen (tests/data/bodies), 30 frames, the
 #: issue-15 sway; reconstructed with the rest-pose pass forced on.
+def test_mean_stance_finds_where_the_subject_stood_on_average():
+    """A known turn (an axis off the camera's, tilted 2 degrees) and a known sway of the
+    whole body (tilt and shift, two and three cycles a turn, as a person's): the
+    registrations hold the sway against frame 0; mean_stance must carry frame 0's
+    stance to the mean one. (A turn of the body about the vertical is the turn's own
+    angle, and a one-cycle sway is left out: in part it looks the same
+    as the axis standing elsewhere, which nothing in the registrations tells apart.)"""
+    K = 90
+    th = np.arange(K) / K * 2 * np.pi
+    n = Rotation.from_rotvec([np.radians(2.0), 0, 0]).apply([0, -1.0, 0])
+    axis_at = np.array([0.12, 0.0, 2.4])
+    Q = np.tile(np.eye(4), (K, 1, 1))
+    Q[:, :3, :3] = Rotation.from_rotvec(th[:, None] * n).as_matrix()
+    Q[:, :3, 3] = axis_at - Q[:, :3, :3] @ axis_at
+    rng = np.random.default_rng(3)
+    centre = np.array([0.12, -0.3, 2.4])
+    ph = rng.uniform(0, 2 * np.pi, (6, 2))
+    curves = np.sin(2 * th[:, None] + ph[:, 0]) + 0.5 * np.sin(3 * th[:, None] + ph[:, 1])
+    S = np.tile(np.eye(4), (K, 1, 1))                  # the stance of frame i (about centre)
+    # tilts only: a turn of the whole body about the vertical is the turn's own angle
+    e1 = np.cross(n, [0, 0, 1.0])
+    e1 /= np.linalg.norm(e1)
+    tilt = np.radians(1.5) * (curves[:, :1] * e1 + curves[:, 1:2] * np.cross(n, e1))
+    S[:, :3, :3] = Rotation.from_rotvec(tilt).as_matrix()
+    S[:, :3, 3] = 0.008 * curves[:, 3:] + np.array([0.004, 0.0, -0.003]) \
+        + centre - S[:, :3, :3] @ centre
+    D = S[0] @ np.linalg.inv(S)                         # what registration to frame 0 holds
+    P = D @ Q
+    body = centre + rng.uniform(-1, 1, (2000, 3)) * [0.2, 0.9, 0.15]   # a body's box
+    M = C.mean_stance(P, centre, up=-n)
+    # the true mean stance against frame 0's (chordal mean rotation, mean image of the centre)
+    Sm = S @ np.linalg.inv(S[0])
+    U, _, Vt = np.linalg.svd(Sm[:, :3, :3].mean(axis=0))
+    Rm = U @ Vt
+    cm = (Sm[:, :3, :3] @ centre + Sm[:, :3, 3]).mean(axis=0)
+    want = (body - centre) @ Rm.T + cm
+    got = body @ M[:3, :3].T + M[:3, 3]
+    frame0_off = 1000 * np.linalg.norm(want - body, axis=1).mean()
+    err = 1000 * np.linalg.norm(got - want, axis=1).mean()
+    assert frame0_off > 8, frame0_off                    # measured 21 mm: frame 0 stood off
+    assert err < 1.0, (err, frame0_off)                  # measured 0.02 mm (no noise)
+
+
 FRAMES = 30
 TEEN = Path(__file__).parent / "data" / "bodies" / "dev_teen.npz"
 
