@@ -21,9 +21,16 @@ the turn (limb_drift, reported per limb); then frames FIT_EVERY_DEG apart are fi
 and the poses between are interpolated. A frame the fitted body cannot explain (a
 jerk, a step) is left out.
 
+Registration aligns every frame to frame 0, whose stance the sway has moved; the
+model is last carried to the subject's mean stance over the turn (mean_stance: a turn
+about the floor's normal through a least-squares axis; what each registration holds
+beyond it is the sway).
+
 What it achieves (bench/bench_sway.py, 90-frame turns, issue-15 sway, library
-bodies): the model gets closer to the true body on every turn measured (mean Chamfer
-0.1-0.8 mm less), the arms and hands lose their doubled, ragged surface; but the fits
+bodies): the model gets closer to the true body on every turn measured (held out:
+dev_teen 5.05 -> 2.69, dev_m_elder 3.74 -> 3.29 mm mean Chamfer, rigid -> rest pose
+at the mean stance; before the placement 4.87 and 3.60), the arms and hands lose
+their doubled, ragged surface; but the fits
 follow only part of the sway (true drift 23-26 mm at the arms of dev_m_elder, 10-14
 measured), and one-view fit noise adds blur (a still subject forced through the pass:
 1.05 -> 1.31 mm after a rigid alignment), so the model stays short of a still
@@ -90,8 +97,8 @@ class CanonicalSettings:
       report the drift, keep the rigid model), "on" (always), "off" (nothing: no fits,
       no drift). With the legs left as registered (STILL_LEGS) the rest-pose model was
       closer to the true body than the rigid one on every issue-15 sway turn of the
-      library measured (bench_sway, mean Chamfer, e.g. held-out dev_teen 5.05 -> 4.87,
-      dev_m_elder 3.74 -> 3.60 mm), while a still subject measures 3-4 mm of arm drift
+      library measured (bench_sway, mean Chamfer, e.g. held-out dev_teen 5.05 -> 2.69,
+      dev_m_elder 3.74 -> 3.29 mm with the model at the mean stance), while a still subject measures 3-4 mm of arm drift
       and keeps its rigid model.
     skip_drift_mm: below this largest limb drift the rigid model is kept (the pass
       cannot gain, only cost). See SKIP_DRIFT_MM.

@@ -183,8 +183,9 @@ def test_rest_pose_fusion_is_closed_and_no_worse_than_rigid(sway_turn):
     d_rigid = G.chamfer_distance(rv, rf, truth.rest_vertices, truth.faces, n=30000)["chamfer"]
     d_rest = G.chamfer_distance(body.vertices, body.faces, truth.rest_vertices, truth.faces,
                                 n=30000)["chamfer"]
-    # measured on this fixture: rigid 3.20, rest-pose 3.19 mm (no gain yet: canonical.py);
-    # harmless within the 0.4-0.5 mm its fits' noise costs a still subject (bench_sway)
+    # measured on this fixture: rigid 3.19, rest-pose 3.13 mm (3.18 without the mean
+    # stance; 30 frames: bench_sway's 90-frame turns gain 0.4-2.4 mm); harmless
+    # within the 0.4-0.5 mm its fits' noise costs a still subject (bench_sway)
     assert d_rest < d_rigid + 0.0005, (d_rigid, d_rest)
     assert body.report.watertight and body.report.components == 1
     info = body.report.to_json()
