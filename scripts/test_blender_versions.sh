@@ -12,7 +12,8 @@ DIR="${BPY_VENVS_DIR:-/tmp}"
 VERSIONS="${BLENDER_VERSIONS:-4.2.23 4.4.0 4.5.15}"
 PYTHON="${PYTHON:-python3.11}"
 TESTS=(tests/test_addon.py tests/test_anim.py tests/test_rig_blender.py tests/test_operators.py
-       tests/test_packaging.py tests/test_blendfile.py)
+       tests/test_packaging.py tests/test_blendfile.py tests/test_retarget.py
+       tests/test_restpose.py tests/test_export.py tests/test_reshape.py)
 mkdir -p "$DIR"
 
 venv_for() {  # venv_for 4.2.23 -> $DIR/bpy42 with that bpy and the dev pins, depth_pose importable

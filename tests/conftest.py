@@ -28,6 +28,29 @@ ROOT = Path(__file__).resolve().parents[1]
 ADDON_ID = tomllib.loads((ROOT / "blender_manifest.toml").read_text(encoding="utf-8"))["id"]
 REPO_MODULE = "pytest_repo"
 
+#: bpy 4.2's module segfaults in its C exit handlers once Rigify was enabled (a
+#: SpaceType destructor frees Rigify's Python panel classes after Python is finalised;
+#: seen with bpy 4.2.23, not 4.5.15 or 5.0.1; disabling Rigify first does not help). The
+#: process then ends with this status, after every other exit handler (registered first,
+#: so atexit runs it last), before the C ones run. Blender itself is not affected.
+_EXIT_STATUS: list[int] = []
+
+
+def _exit_before_bpy42_teardown() -> None:
+    bpy_mod = sys.modules.get("bpy")
+    if _EXIT_STATUS and bpy_mod is not None and bpy_mod.app.version < (4, 3, 0) \
+            and "rigify" in sys.modules:
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(_EXIT_STATUS[0])
+
+
+def pytest_sessionfinish(session, exitstatus):
+    _EXIT_STATUS[:] = [int(exitstatus)]
+
+
+atexit.register(_exit_before_bpy42_teardown)
+
 if "bpy" not in sys.modules:
     _USER = tempfile.mkdtemp(prefix="depth_pose_bl_user_")
     os.environ["BLENDER_USER_RESOURCES"] = _USER
