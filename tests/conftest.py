@@ -28,18 +28,22 @@ ROOT = Path(__file__).resolve().parents[1]
 ADDON_ID = tomllib.loads((ROOT / "blender_manifest.toml").read_text(encoding="utf-8"))["id"]
 REPO_MODULE = "pytest_repo"
 
-#: bpy 4.2's module segfaults in its C exit handlers once Rigify was enabled (a
-#: SpaceType destructor frees Rigify's Python panel classes after Python is finalised;
-#: seen with bpy 4.2.23, not 4.5.15 or 5.0.1; disabling Rigify first does not help). The
-#: process then ends with this status, after every other exit handler (registered first,
-#: so atexit runs it last), before the C ones run. Blender itself is not affected.
+#: bpy wheels whose C exit handlers fail after all tests passed once Rigify was used:
+#: 4.2 segfaults (a SpaceType destructor frees Rigify's Python panel classes after Python
+#: is finalised; disabling Rigify first does not help), 4.5 hangs after rigify_generate
+#: (a delayed-close thread's state destroyed while the thread waits on it). Seen with
+#: 4.2.23 and 4.5.15; 4.4.0 and 5.0.1 exit cleanly. The test process then ends with
+#: pytest's status, after the other exit handlers (this one is registered first, so atexit
+#: runs it last) and before the C ones. Only the bpy module was run here, not Blender.
+_EXIT_BEFORE_BPY_TEARDOWN = (((4, 2, 0), (4, 3, 0)), ((4, 5, 0), (4, 6, 0)))
 _EXIT_STATUS: list[int] = []
 
 
-def _exit_before_bpy42_teardown() -> None:
+def _exit_before_bpy_teardown() -> None:
     bpy_mod = sys.modules.get("bpy")
-    if _EXIT_STATUS and bpy_mod is not None and bpy_mod.app.version < (4, 3, 0) \
-            and "rigify" in sys.modules:
+    if not _EXIT_STATUS or bpy_mod is None or "rigify" not in sys.modules:
+        return
+    if any(lo <= tuple(bpy_mod.app.version) < hi for lo, hi in _EXIT_BEFORE_BPY_TEARDOWN):
         sys.stdout.flush()
         sys.stderr.flush()
         os._exit(_EXIT_STATUS[0])
@@ -49,7 +53,7 @@ def pytest_sessionfinish(session, exitstatus):
     _EXIT_STATUS[:] = [int(exitstatus)]
 
 
-atexit.register(_exit_before_bpy42_teardown)
+atexit.register(_exit_before_bpy_teardown)
 
 if "bpy" not in sys.modules:
     _USER = tempfile.mkdtemp(prefix="depth_pose_bl_user_")
