@@ -13,7 +13,14 @@ VERSIONS="${BLENDER_VERSIONS:-4.2.23 4.4.0 4.5.15}"
 PYTHON="${PYTHON:-python3.11}"
 TESTS=(tests/test_addon.py tests/test_anim.py tests/test_rig_blender.py tests/test_operators.py
        tests/test_packaging.py tests/test_blendfile.py tests/test_retarget.py
-       tests/test_restpose.py tests/test_export.py tests/test_reshape.py)
+       tests/test_restpose.py tests/test_export.py tests/test_reshape.py
+       # the Blender tests of files that are mostly core tests
+       tests/test_batch.py::test_blender_command_batch
+       tests/test_import.py::test_blender_import_recording_converts_and_imports
+       tests/test_import.py::test_blender_import_capture_on_a_cloud_folder
+       tests/test_reliability.py::test_failing_operators_leave_the_scene_and_the_addon_folder_alone
+       tests/test_report.py::test_operators_in_blender
+       tests/test_rigfolder.py::test_rig_scene_blend_has_the_armature_standing_on_the_floor)
 mkdir -p "$DIR"
 
 venv_for() {  # venv_for 4.2.23 -> $DIR/bpy42 with that bpy and the dev pins, depth_pose importable
