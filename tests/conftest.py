@@ -28,6 +28,33 @@ ROOT = Path(__file__).resolve().parents[1]
 ADDON_ID = tomllib.loads((ROOT / "blender_manifest.toml").read_text(encoding="utf-8"))["id"]
 REPO_MODULE = "pytest_repo"
 
+#: bpy wheels whose C exit handlers fail after all tests passed once Rigify was used:
+#: 4.2 segfaults (a SpaceType destructor frees Rigify's Python panel classes after Python
+#: is finalised; disabling Rigify first does not help), 4.5 hangs after rigify_generate
+#: (a delayed-close thread's state destroyed while the thread waits on it). Seen with
+#: 4.2.23 and 4.5.15; 4.4.0 and 5.0.1 exit cleanly. The test process then ends with
+#: pytest's status, after the other exit handlers (this one is registered first, so atexit
+#: runs it last) and before the C ones. Only the bpy module was run here, not Blender.
+_EXIT_BEFORE_BPY_TEARDOWN = (((4, 2, 0), (4, 3, 0)), ((4, 5, 0), (4, 6, 0)))
+_EXIT_STATUS: list[int] = []
+
+
+def _exit_before_bpy_teardown() -> None:
+    bpy_mod = sys.modules.get("bpy")
+    if not _EXIT_STATUS or bpy_mod is None or "rigify" not in sys.modules:
+        return
+    if any(lo <= tuple(bpy_mod.app.version) < hi for lo, hi in _EXIT_BEFORE_BPY_TEARDOWN):
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(_EXIT_STATUS[0])
+
+
+def pytest_sessionfinish(session, exitstatus):
+    _EXIT_STATUS[:] = [int(exitstatus)]
+
+
+atexit.register(_exit_before_bpy_teardown)
+
 if "bpy" not in sys.modules:
     _USER = tempfile.mkdtemp(prefix="depth_pose_bl_user_")
     os.environ["BLENDER_USER_RESOURCES"] = _USER
