@@ -53,3 +53,23 @@ def poll_keys(cls, context) -> bool:
 
 def mm(metres: float) -> str:
     return f"{1000 * metres:.1f} mm"
+
+
+def fit_settings(s):
+    """core.fit.FitSettings from the Fit panel's settings ``s`` (scene.depth_pose)."""
+    from ..core.fit import FitSettings
+
+    return FitSettings(solver=s.solver, correspondences=s.correspondences,
+                       max_iterations=s.max_iterations)
+
+
+def current_pose_frame(scene, first: int) -> int:
+    """The pose frame k shown at the scene's current frame (pose frame k is on scene
+    frame first + k); DepthPoseError before pose frame 0."""
+    from ..core.errors import DepthPoseError
+
+    k = scene.frame_current - first
+    if k < 0:
+        raise DepthPoseError(f"scene frame {scene.frame_current} is before pose frame 0 "
+                             f"(scene frame {first}); go to a pose frame")
+    return k

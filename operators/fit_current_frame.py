@@ -111,7 +111,6 @@ class DEPTHPOSE_OT_fit_current_frame(bpy.types.Operator):
     def _fit(self, context):
         from .. import blend, prefs
         from ..core.errors import DepthPoseError
-        from ..core.fit import FitSettings
         from . import session
 
         t0 = time.perf_counter()
@@ -121,14 +120,10 @@ class DEPTHPOSE_OT_fit_current_frame(bpy.types.Operator):
         objects = blend.rig.find_rig(scene)
         arm = objects.armature
         first = blend.keys.pose_first_frame(scene, arm)
-        k = scene.frame_current - first
-        if k < 0:
-            raise DepthPoseError(f"scene frame {scene.frame_current} is before pose frame 0 "
-                                 f"(scene frame {first}); go to a pose frame")
+        k = _common.current_pose_frame(scene, first)
         data = session.pose_data(scene, _common.capture_folder(context))
         cache = session.get(scene)
-        settings = FitSettings(solver=s.solver, correspondences=s.correspondences,
-                               max_iterations=s.max_iterations)
+        settings = _common.fit_settings(s)
         model = cached_model(context, objects, cache, settings)
         previous = neighbour_fit(model, arm, first, k)
         t_read = time.perf_counter()

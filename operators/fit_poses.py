@@ -23,8 +23,6 @@ class DEPTHPOSE_OT_fit_poses(JobOperator, bpy.types.Operator):
     def start(self, context):
         from .. import blend, prefs
         from ..core import pipeline
-        from ..core.errors import DepthPoseError
-        from ..core.fit import FitSettings
         from ..core.pipeline import PipelineSettings
         from . import session
 
@@ -40,20 +38,15 @@ class DEPTHPOSE_OT_fit_poses(JobOperator, bpy.types.Operator):
         first = blend.keys.pose_first_frame(scene, arm)
         frames = None
         if s.fit_scope == 'CURRENT':
-            k = scene.frame_current - first
-            if k < 0:
-                raise DepthPoseError(f"scene frame {scene.frame_current} is before pose frame 0 "
-                                     f"(scene frame {first}); go to a pose frame")
-            frames = [k]
+            frames = [_common.current_pose_frame(scene, first)]
         out_dir = _common.folder(s.output_dir)
         state = blend.keys.fit_state(arm)
         ours = state is not None and out_dir is not None and state.results == str(out_dir)
         self._arm, self._first, self._all = arm.name, first, frames is None
         self._out = "" if out_dir is None else str(out_dir)
-        fit = FitSettings(solver=s.solver, correspondences=s.correspondences,
-                          max_iterations=s.max_iterations)
+        run = PipelineSettings(fit=_common.fit_settings(s), smooth=s.smooth, feet=s.feet)
         return Call(pipeline.fit_poses, (_common.capture_folder(context), rig),
-                    dict(settings=PipelineSettings(fit=fit, smooth=s.smooth, feet=s.feet), frames=frames, out_dir=out_dir,
+                    dict(settings=run, frames=frames, out_dir=out_dir,
                          overwrite=s.replace_results or ours))
 
     def finish(self, context, run):
